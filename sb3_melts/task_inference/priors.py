@@ -1,0 +1,274 @@
+"""Priors over the task latent z and the KL terms of the task-inference loss.
+
+Two priors share one interface, so the algorithm never branches on which one it has:
+
+* :class:`GaussianPrior`: N(0, I), the paper's MELTS-Gauss.
+* :class:`DPMMPrior`: a Dirichlet process mixture of diagonal Gaussians (:class:`sb3_melts.dpmm.DPMM`), the paper's
+  MELTS-DPMM. Until its first fit it is N(0, I), as in the reference. After a fit, each latent's KL is taken to the
+  cluster it most likely belongs to (``kl_assignment="hard"``, eq. 28) or to every cluster weighted by its
+  responsibilities (``"soft"``, eq. 29). The responsibilities are constants: gradients flow only through the encoder's
+  mean and log-variance.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+import numpy as np
+import torch as th
+
+KL_ASSIGNMENTS = ("soft", "hard")
+PRIOR_NAMES = ("gauss", "dpmm")
+
+
+def kl_standard_normal(mu: th.Tensor, logvar: th.Tensor) -> th.Tensor:
+    """
+    KL(N(mu, diag exp(logvar)) || N(0, I)) per row.
+
+    :param mu: (B, D) posterior means
+    :param logvar: (B, D) posterior log-variances
+    :return: (B,) KL divergences
+    """
+    return 0.5 * (mu.pow(2) + logvar.exp() - 1.0 - logvar).sum(dim=-1)
+
+
+def kl_diag_gaussians(mu: th.Tensor, logvar: th.Tensor, means: th.Tensor, variances: th.Tensor) -> th.Tensor:
+    """
+    KL(N(mu_b, diag exp(logvar_b)) || N(means_k, diag variances_k)) for every pair (b, k).
+
+    Written as three matrix products instead of a (B, K, D) broadcast: at MELTS's sizes (B = 4096 latents, K up to
+    100 clusters) that keeps the memory at O(B K) and the work in BLAS.
+
+    :param mu: (B, D) posterior means
+    :param logvar: (B, D) posterior log-variances
+    :param means: (K, D) component means
+    :param variances: (K, D) component variances (diagonal, positive)
+    :return: (B, K) KL divergences
+    """
+    if mu.shape != logvar.shape or mu.dim() != 2:
+        raise ValueError(f"mu and logvar must both have shape (B, D), got {tuple(mu.shape)} and {tuple(logvar.shape)}")
+    if means.shape != variances.shape or means.dim() != 2 or means.shape[1] != mu.shape[1]:
+        raise ValueError(
+            f"means and variances must both have shape (K, {mu.shape[1]}), got {tuple(means.shape)} and {tuple(variances.shape)}"
+        )
+    inv_var = 1.0 / variances  # (K, D)
+    var_q = logvar.exp()  # (B, D)
+    trace_term = var_q @ inv_var.T  # sum_d s2_bd / v_kd
+    mahalanobis = mu.pow(2) @ inv_var.T - 2.0 * mu @ (means * inv_var).T + (means.pow(2) * inv_var).sum(dim=1)
+    log_det = th.log(variances).sum(dim=1) - logvar.sum(dim=1, keepdim=True)  # log|V_k| - log|S_b|
+    kl = 0.5 * (log_det + trace_term + mahalanobis - mu.shape[1])
+    # The expanded square can dip a hair below zero in float32 when q matches a component exactly.
+    return kl.clamp_min(0.0)
+
+
+class GaussianPrior:
+    """
+    The isotropic prior N(0, I) of MELTS-Gauss (and of MELTS-DPMM before its first fit).
+
+    :param latent_dim: dimension of z
+    """
+
+    name = "gauss"
+
+    def __init__(self, latent_dim: int) -> None:
+        if int(latent_dim) < 1:
+            raise ValueError(f"latent_dim must be >= 1, got {latent_dim}")
+        self.latent_dim = int(latent_dim)
+
+    @property
+    def fitted(self) -> bool:
+        """Whether the prior has a learned structure (never, for N(0, I))."""
+        return False
+
+    @property
+    def n_components(self) -> int:
+        """Number of mixture components: 1."""
+        return 1
+
+    def kl(self, mu: th.Tensor, logvar: th.Tensor, z: th.Tensor | None = None) -> th.Tensor:
+        """
+        Per-sample KL to N(0, I).
+
+        :param mu: (B, D) posterior means
+        :param logvar: (B, D) posterior log-variances
+        :param z: unused (kept for the shared interface)
+        :return: (B,) KL divergences
+        """
+        self._check_latents(mu)
+        return kl_standard_normal(mu, logvar)
+
+    def fit(self, z: np.ndarray) -> GaussianPrior:
+        """N(0, I) has nothing to fit; kept for the shared interface."""
+        return self
+
+    def assign(self, z: np.ndarray | th.Tensor) -> np.ndarray | None:
+        """No clusters: always ``None``."""
+        return None
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"name": self.name, "latent_dim": self.latent_dim}
+
+    def load_state_dict(self, state: dict[str, Any]) -> GaussianPrior:
+        if state.get("name") != self.name:
+            raise ValueError(f"Cannot load a {state.get('name')!r} prior state into a {self.name!r} prior")
+        self.latent_dim = int(state["latent_dim"])
+        return self
+
+    def _check_latents(self, mu: th.Tensor) -> None:
+        if mu.dim() != 2 or mu.shape[1] != self.latent_dim:
+            raise ValueError(f"Expected latents of shape (B, {self.latent_dim}), got {tuple(mu.shape)}")
+
+
+class DPMMPrior(GaussianPrior):
+    """
+    A Dirichlet process mixture of diagonal Gaussians over z, refitted (warm-started) on recent latents.
+
+    :param latent_dim: dimension of z
+    :param kl_assignment: ``"soft"``: KL_n = sum_k r_nk KL(q_n || N(m_k, diag s_k^2)) (eq. 29);
+        ``"hard"``: the KL to the most likely cluster (eq. 28). Responsibilities r_nk are computed by the DPMM on the
+        sampled latents (as the reference does) and held constant.
+    :param dpmm_kwargs: keyword arguments of :class:`sb3_melts.dpmm.DPMM` (its defaults are MELTS's settings)
+    :param seed: ``random_state`` of the DPMM when ``dpmm_kwargs`` does not set one
+    """
+
+    name = "dpmm"
+
+    def __init__(
+        self,
+        latent_dim: int,
+        kl_assignment: Literal["soft", "hard"] = "soft",
+        dpmm_kwargs: dict[str, Any] | None = None,
+        seed: int | None = None,
+    ) -> None:
+        super().__init__(latent_dim)
+        if kl_assignment not in KL_ASSIGNMENTS:
+            raise ValueError(f"kl_assignment must be one of {KL_ASSIGNMENTS}, got {kl_assignment!r}")
+        from sb3_melts.dpmm import DPMM
+
+        self.kl_assignment = kl_assignment
+        self.dpmm_kwargs = dict(dpmm_kwargs or {})
+        self.dpmm_kwargs.setdefault("random_state", seed)
+        self.dpmm = DPMM(**self.dpmm_kwargs)
+        self._fitted = False
+        self.n_fits = 0
+
+    @property
+    def fitted(self) -> bool:
+        """Whether the DPMM has been fitted at least once (before that the prior is N(0, I))."""
+        return self._fitted
+
+    @property
+    def n_components(self) -> int:
+        """Number of clusters of the current fit (1 before the first fit)."""
+        return int(self.dpmm.n_components_) if self._fitted else 1
+
+    @property
+    def weights(self) -> np.ndarray:
+        """Cluster weights of the current fit (``[1.0]`` before the first fit)."""
+        return np.asarray(self.dpmm.weights_, dtype=np.float64) if self._fitted else np.ones(1)
+
+    def fit(self, z: np.ndarray | th.Tensor) -> DPMMPrior:
+        """
+        Refit the DPMM on latents; from the second call on, the fit warm-starts from the current clusters.
+
+        :param z: (N, D) latent samples
+        :return: self
+        """
+        z_np = _to_numpy(z)
+        if z_np.ndim != 2 or z_np.shape[1] != self.latent_dim:
+            raise ValueError(f"Expected latents of shape (N, {self.latent_dim}), got {z_np.shape}")
+        self.dpmm.fit(z_np)
+        self._fitted = True
+        self.n_fits += 1
+        return self
+
+    def responsibilities(self, z: np.ndarray | th.Tensor) -> np.ndarray:
+        """
+        :param z: (N, D) latents
+        :return: (N, K) cluster responsibilities (rows sum to 1)
+        """
+        if not self._fitted:
+            raise RuntimeError("The DPMM prior has not been fitted yet; call fit() first")
+        return self.dpmm.predict_proba(_to_numpy(z))
+
+    def assign(self, z: np.ndarray | th.Tensor) -> np.ndarray | None:
+        """
+        :param z: (N, D) latents
+        :return: (N,) most likely cluster per latent, or ``None`` before the first fit
+        """
+        if not self._fitted:
+            return None
+        return self.dpmm.predict(_to_numpy(z))
+
+    def kl(self, mu: th.Tensor, logvar: th.Tensor, z: th.Tensor | None = None) -> th.Tensor:
+        """
+        Per-sample KL to the mixture prior (soft or hard), or to N(0, I) before the first fit.
+
+        :param mu: (B, D) posterior means
+        :param logvar: (B, D) posterior log-variances
+        :param z: (B, D) sampled latents on which the responsibilities are computed; the means if ``None``
+        :return: (B,) KL divergences
+        """
+        self._check_latents(mu)
+        if not self._fitted:
+            return kl_standard_normal(mu, logvar)
+        resp = th.as_tensor(self.responsibilities(mu if z is None else z), dtype=mu.dtype, device=mu.device)
+        means = th.as_tensor(self.dpmm.means_, dtype=mu.dtype, device=mu.device)
+        variances = th.as_tensor(self.dpmm.covariances_, dtype=mu.dtype, device=mu.device)
+        kl_all = kl_diag_gaussians(mu, logvar, means, variances)  # (B, K)
+        if self.kl_assignment == "hard":
+            return kl_all.gather(1, resp.argmax(dim=1, keepdim=True)).squeeze(1)
+        return (resp * kl_all).sum(dim=1)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "name": self.name,
+            "latent_dim": self.latent_dim,
+            "kl_assignment": self.kl_assignment,
+            "fitted": self._fitted,
+            "n_fits": self.n_fits,
+            "dpmm": self.dpmm.state_dict() if self._fitted else None,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> DPMMPrior:
+        super().load_state_dict(state)
+        if state["kl_assignment"] not in KL_ASSIGNMENTS:
+            raise ValueError(f"kl_assignment must be one of {KL_ASSIGNMENTS}, got {state['kl_assignment']!r}")
+        self.kl_assignment = state["kl_assignment"]
+        self._fitted = bool(state["fitted"])
+        self.n_fits = int(state["n_fits"])
+        if self._fitted:
+            self.dpmm.load_state_dict(state["dpmm"])
+        return self
+
+
+def make_prior(
+    name: str,
+    latent_dim: int,
+    kl_assignment: Literal["soft", "hard"] = "soft",
+    dpmm_kwargs: dict[str, Any] | None = None,
+    seed: int | None = None,
+) -> GaussianPrior:
+    """
+    Build a prior by name.
+
+    :param name: ``"gauss"`` (N(0, I)) or ``"dpmm"`` (Dirichlet process mixture)
+    :param latent_dim: dimension of z
+    :param kl_assignment: ``"soft"`` or ``"hard"`` (DPMM only)
+    :param dpmm_kwargs: keyword arguments of :class:`sb3_melts.dpmm.DPMM` (DPMM only)
+    :param seed: seed of the DPMM's random draws
+    :return: the prior
+    """
+    if name == "gauss":
+        if dpmm_kwargs:
+            raise ValueError("dpmm_kwargs were given but prior='gauss' has no DPMM; use prior='dpmm'")
+        return GaussianPrior(latent_dim)
+    if name == "dpmm":
+        return DPMMPrior(latent_dim, kl_assignment=kl_assignment, dpmm_kwargs=dpmm_kwargs, seed=seed)
+    raise ValueError(f"Unknown prior {name!r}; choose one of {PRIOR_NAMES}")
+
+
+def _to_numpy(z: np.ndarray | th.Tensor) -> np.ndarray:
+    if isinstance(z, th.Tensor):
+        z = z.detach().cpu().numpy()
+    return np.asarray(z, dtype=np.float64)

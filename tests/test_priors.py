@@ -1,0 +1,91 @@
+import numpy as np
+import pytest
+import torch as th
+from torch.distributions import Normal, kl_divergence
+
+from sb3_melts.task_inference.priors import (
+    DPMMPrior,
+    GaussianPrior,
+    kl_diag_gaussians,
+    kl_standard_normal,
+    make_prior,
+)
+
+
+def _torch_kl(mu, logvar, m, v):
+    q = Normal(mu, (0.5 * logvar).exp())
+    p = Normal(m, v.sqrt())
+    return kl_divergence(q, p).sum(-1)
+
+
+def test_kl_diag_gaussians_matches_torch_distributions():
+    gen = th.Generator().manual_seed(0)
+    mu, logvar = th.randn(7, 3, generator=gen, dtype=th.float64), th.randn(7, 3, generator=gen, dtype=th.float64)
+    means, variances = th.randn(4, 3, generator=gen, dtype=th.float64), th.rand(4, 3, generator=gen, dtype=th.float64) + 0.1
+    got = kl_diag_gaussians(mu, logvar, means, variances)
+    assert got.shape == (7, 4)
+    for k in range(4):
+        expected = _torch_kl(mu, logvar, means[k].expand(7, 3), variances[k].expand(7, 3))
+        np.testing.assert_allclose(got[:, k].numpy(), expected.numpy(), rtol=1e-10, atol=1e-12)
+
+
+def test_kl_standard_normal_hand_value():
+    # KL(N(1, e^0) || N(0, 1)) = 0.5 * mu^2 per dimension
+    mu = th.tensor([[1.0, 0.0]])
+    logvar = th.zeros(1, 2)
+    assert kl_standard_normal(mu, logvar).item() == pytest.approx(0.5)
+    assert GaussianPrior(2).kl(mu, logvar).item() == pytest.approx(0.5)
+
+
+def test_kl_gradient_flows_to_encoder_outputs_only():
+    mu = th.zeros(2, 2, requires_grad=True)
+    logvar = th.zeros(2, 2, requires_grad=True)
+    kl_diag_gaussians(mu, logvar, th.ones(1, 2), th.ones(1, 2)).sum().backward()
+    # d/dmu 0.5 * (mu - 1)^2 = mu - 1 = -1
+    np.testing.assert_allclose(mu.grad.numpy(), -np.ones((2, 2)))
+
+
+def test_bad_shapes_and_names():
+    with pytest.raises(ValueError, match="shape"):
+        kl_diag_gaussians(th.zeros(3, 2), th.zeros(3, 3), th.zeros(1, 2), th.ones(1, 2))
+    with pytest.raises(ValueError, match=r"\(K, 2\)"):
+        kl_diag_gaussians(th.zeros(3, 2), th.zeros(3, 2), th.zeros(1, 3), th.ones(1, 3))
+    with pytest.raises(ValueError, match="latent_dim"):
+        GaussianPrior(0)
+    with pytest.raises(ValueError, match=r"\(B, 4\)"):
+        GaussianPrior(4).kl(th.zeros(2, 3), th.zeros(2, 3))
+    with pytest.raises(ValueError, match="'gauss', 'dpmm'"):
+        make_prior("vamp", 2)
+    with pytest.raises(ValueError, match="kl_assignment"):
+        make_prior("dpmm", 2, kl_assignment="medium")
+
+
+class _FittedMixture:
+    """Two known clusters, standing in for a fitted DPMM so the KL arithmetic can be checked by hand."""
+
+    means_ = np.array([[0.0, 0.0], [2.0, 0.0]])
+    covariances_ = np.array([[1.0, 1.0], [0.5, 2.0]])
+    n_components_ = 2
+    weights_ = np.array([0.5, 0.5])
+
+    def predict_proba(self, z):
+        return np.tile([0.25, 0.75], (len(z), 1))
+
+    def predict(self, z):
+        return np.ones(len(z), dtype=int)
+
+
+@pytest.mark.parametrize("assignment", ["soft", "hard"])
+def test_dpmm_prior_kl_against_hand_computation(assignment):
+    prior = DPMMPrior(2, kl_assignment=assignment, seed=0)
+    mu, logvar = th.zeros(1, 2, dtype=th.float64), th.zeros(1, 2, dtype=th.float64)
+    # Before a fit the prior is N(0, I): KL of N(0, I) to itself is 0.
+    assert prior.kl(mu, logvar).item() == pytest.approx(0.0)
+    prior.dpmm, prior._fitted = _FittedMixture(), True
+    # q = N(0, I). Cluster 0 = N(0, I): KL 0. Cluster 1 = N((2, 0), diag(0.5, 2)):
+    # 0.5 * [log(0.5 * 2) + (1/0.5 + 1/2) + 4/0.5 - 2] = 0.5 * (0 + 2.5 + 8 - 2) = 4.25
+    kl1 = 4.25
+    expected = 0.25 * 0.0 + 0.75 * kl1 if assignment == "soft" else kl1
+    assert prior.kl(mu, logvar).item() == pytest.approx(expected)
+    assert prior.n_components == 2
+    np.testing.assert_array_equal(prior.assign(np.zeros((3, 2))), [1, 1, 1])
