@@ -1,23 +1,60 @@
 """MELTS meta-RL task suites for gymnasium.
 
-Importing this package registers every id (``gym.make("melts_envs:MeltsCheetah8-v0")`` imports it for you).
+Importing this package registers every id; ``gym.make("melts_envs:MeltsCheetah8-v0")`` imports it for you
+(the robust form for ``SubprocVecEnv``). Each suite also exists as a non-stationary ``...NS-v0`` id.
 """
+
+from __future__ import annotations
+
+from typing import Any
 
 from gymnasium.envs.registration import register, registry
 
 from melts_envs.tasks import BaseTask, Task, TaskSet
+from melts_envs.wrappers import NonStationary
 
-__all__ = ["REGISTERED_IDS", "BaseTask", "Task", "TaskSet"]
+__all__ = ["NON_STATIONARY_IDS", "REGISTERED_IDS", "STATIONARY_IDS", "BaseTask", "NonStationary", "Task", "TaskSet"]
 
-#: every id this package registers, in documentation order
+#: stationary suite ids, in documentation order
+STATIONARY_IDS: list[str] = []
+#: the non-stationary ``...NS-v0`` twin of every stationary id
+NON_STATIONARY_IDS: list[str] = []
+#: every id this package registers
 REGISTERED_IDS: list[str] = []
 
 
-def _register(env_id: str, entry_point: str, max_episode_steps: int, **kwargs: object) -> None:
+def _register_once(env_id: str, entry_point: str, max_episode_steps: int, kwargs: dict[str, Any]) -> None:
     REGISTERED_IDS.append(env_id)
-    if env_id in registry:  # re-import (e.g. importlib.reload) must not warn
-        return
-    register(id=env_id, entry_point=entry_point, max_episode_steps=max_episode_steps, kwargs=kwargs)
+    if env_id not in registry:  # a re-import (importlib.reload) must not warn about overriding
+        register(id=env_id, entry_point=entry_point, max_episode_steps=max_episode_steps, kwargs=kwargs)
 
 
-_register("MeltsPoint-v0", "melts_envs.point:MeltsPointEnv", max_episode_steps=50)
+def _register_suite(name: str, entry_point: str, max_episode_steps: int, **kwargs: Any) -> None:
+    STATIONARY_IDS.append(f"{name}-v0")
+    NON_STATIONARY_IDS.append(f"{name}NS-v0")
+    _register_once(f"{name}-v0", entry_point, max_episode_steps, kwargs)
+    _register_once(
+        f"{name}NS-v0",
+        "melts_envs.wrappers:make_non_stationary",
+        max_episode_steps,
+        {"env_entry_point": entry_point, **kwargs},
+    )
+
+
+_CHEETAH = "melts_envs.cheetah:MeltsCheetahEnv"
+_register_suite("MeltsPoint", "melts_envs.point:MeltsPointEnv", max_episode_steps=50)
+_register_suite("MeltsCheetah8", _CHEETAH, max_episode_steps=200)
+_register_suite("MeltsCheetahVel", _CHEETAH, max_episode_steps=200, base_tasks=("velocity",), n_train=100, n_test=30)
+_register_suite(
+    "MeltsCheetahDir",
+    _CHEETAH,
+    max_episode_steps=200,
+    base_tasks=("direction_forward", "direction_backward"),
+    n_train=50,
+    n_test=15,
+)
+_register_suite("MeltsCheetahGoal2", _CHEETAH, max_episode_steps=200, base_tasks=("goal_forward", "goal_backward"))
+_register_suite("MeltsHopperVel", "melts_envs.locomotion:MeltsHopperVelEnv", max_episode_steps=200)
+_register_suite("MeltsWalkerVel", "melts_envs.locomotion:MeltsWalkerVelEnv", max_episode_steps=200)
+_register_suite("MeltsAntGoalVel", "melts_envs.ant:MeltsAntEnv", max_episode_steps=200)
+_register_suite("MeltsCheetah4Seq", "melts_envs.cheetah:MeltsCheetahSeqEnv", max_episode_steps=200)

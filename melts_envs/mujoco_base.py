@@ -1,0 +1,73 @@
+"""What the MuJoCo suites share on top of gymnasium's ``MujocoEnv``: task-aware reset and colouring by base task."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from melts_envs.core import TaskEnvMixin
+
+#: RGB colours by base task id, for ``render()``; the first 8 are the reference's Half-Cheetah 8-Task colours
+#: in the c8 order (run forward red, run backward green, ...), later ones cycle.
+BASE_TASK_COLORS: tuple[tuple[float, float, float], ...] = (
+    (1.0, 0.0, 0.0),
+    (0.0, 1.0, 0.0),
+    (0.5, 0.0, 1.0),
+    (1.0, 0.0, 0.5),
+    (1.0, 1.0, 0.0),
+    (0.0, 1.0, 1.0),
+    (0.5, 0.5, 0.0),
+    (0.5, 0.5, 0.5),
+)
+
+REWARD_MODES: tuple[str, ...] = ("reference", "paper")
+
+
+def check_reward_mode(reward_mode: str, allowed: tuple[str, ...] = REWARD_MODES) -> str:
+    """
+    :param reward_mode: the requested reward mode
+    :param allowed: the modes the suite offers
+    :return: ``reward_mode`` if allowed
+    """
+    if reward_mode not in allowed:
+        raise ValueError(f"Unknown reward_mode {reward_mode!r}; this suite offers {list(allowed)}")
+    return reward_mode
+
+
+class MujocoTaskMixin(TaskEnvMixin):
+    """
+    Put before the gymnasium MuJoCo env class in the bases. ``reset(options={"task": t})`` sets the task (drawn with
+    ``np_random`` otherwise) before the reset noise is drawn; the robot's geoms (all but the floor) take the
+    base task's colour, as in the reference code.
+    """
+
+    model: Any
+    _reset_options: dict[str, Any] | None = None
+
+    def _init_colors(self) -> None:
+        # geoms with a material are drawn in the material's colour; drop it so geom_rgba shows
+        self._robot_geoms = np.flatnonzero(self.model.geom_bodyid > 0)  # geoms of the world body are the floor
+        self.model.geom_matid[self._robot_geoms] = -1
+        self._on_task_change()
+
+    def _on_task_change(self) -> None:
+        color = BASE_TASK_COLORS[self._task.base_task_id % len(BASE_TASK_COLORS)]
+        self.model.geom_rgba[self._robot_geoms, :3] = color
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+        # MujocoEnv.reset does not forward options to reset_model: keep them for it
+        if options is not None and not isinstance(options, dict):
+            raise TypeError(f"reset options must be a dict or None, got {type(options).__name__}")
+        self._reset_options = options
+        try:
+            return super().reset(seed=seed, options=options)  # type: ignore[misc]
+        finally:
+            self._reset_options = None
+
+    def reset_model(self) -> np.ndarray:
+        self._reset_task(self._reset_options)
+        return super().reset_model()  # type: ignore[misc]
+
+    def _get_reset_info(self) -> dict[str, Any]:
+        return self._task_info()
