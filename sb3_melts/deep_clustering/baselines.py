@@ -1,0 +1,140 @@
+"""
+The fixed-K baselines of the paper's Table I, trained by the same loop as the DPMM-VAE.
+
+* :class:`GaussVAE`: the N(0, I) prior; its latents are clustered by a diagonal GMM with a fixed K fitted after every
+  epoch. ``n_clusters=1`` is the paper's "Gaussian-VAE" (one component in its prior space), ``n_clusters=5`` and
+  ``10`` its "GMM K=5 / K=10".
+* :class:`GMVAE`: a VAE whose prior is a learnable K-component diagonal Gaussian mixture (the GMVAE / VaDE family):
+  the loss is recon + beta * (sum_k q(k|z) KL(q(z|x) || N(m_k, s_k^2)) + KL(q(k|z) || pi)), where q(k|z) is the
+  mixture's posterior over components for the sampled z, and the mixture is trained by gradient with the VAE. As for
+  the DPMM-VAE, epoch 1 uses N(0, I); the mixture is then initialised by a GMM fit on the epoch's latents.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import torch as th
+from sklearn.mixture import GaussianMixture
+
+from sb3_melts.deep_clustering.base import VAEClusterer
+from sb3_melts.task_inference.priors import kl_diag_gaussians, kl_standard_normal
+
+
+def _fit_gmm(z: np.ndarray, n_components: int, seed: int | None, **kwargs: Any) -> GaussianMixture:
+    kwargs.setdefault("covariance_type", "diag")
+    kwargs.setdefault("reg_covar", 1e-4)
+    gmm = GaussianMixture(n_components=n_components, random_state=seed, **kwargs)
+    return gmm.fit(z)
+
+
+class GaussVAE(VAEClusterer):
+    """
+    VAE with the N(0, I) prior; clusters by a K-component diagonal GMM on its latent means.
+
+    :param n_clusters: K of the GMM (1: no clustering, the paper's Gaussian-VAE)
+    :param gmm_kwargs: extra keyword arguments of :class:`sklearn.mixture.GaussianMixture`
+    :param kwargs: the VAE and training arguments of :class:`~sb3_melts.deep_clustering.base.VAEClusterer`
+    """
+
+    method_name = "gauss-vae"
+
+    def __init__(self, n_clusters: int = 10, gmm_kwargs: dict[str, Any] | None = None, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        if int(n_clusters) < 1:
+            raise ValueError(f"n_clusters must be >= 1, got {n_clusters}")
+        self.n_clusters = int(n_clusters)
+        self.gmm_kwargs = dict(gmm_kwargs or {})
+        self.gmm_: GaussianMixture | None = None
+        self.method_name = "gauss-vae" if self.n_clusters == 1 else f"vae+gmm{self.n_clusters}"
+
+    def _kl(self, mu: th.Tensor, logvar: th.Tensor, z: th.Tensor) -> th.Tensor:
+        return kl_standard_normal(mu, logvar)
+
+    def _update_prior(self, z: np.ndarray, mu: np.ndarray) -> None:
+        # The prior is fixed; the GMM is only the clustering read out of the latent space, fitted on the means.
+        if mu.shape[0] < self.n_clusters:
+            raise ValueError(f"Cannot fit a GMM with {self.n_clusters} components on {mu.shape[0]} images")
+        self.gmm_ = _fit_gmm(mu, self.n_clusters, self.seed, **self.gmm_kwargs)
+
+    def _assign(self, mu: np.ndarray) -> np.ndarray:
+        assert self.gmm_ is not None
+        return self.gmm_.predict(mu).astype(np.int64)
+
+    def cluster_distributions(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if self.gmm_ is None:
+            return np.ones(1), np.zeros((1, self.latent_dim)), np.ones((1, self.latent_dim))
+        return self.gmm_.weights_.copy(), self.gmm_.means_.copy(), self.gmm_.covariances_.copy()
+
+
+class GMVAE(VAEClusterer):
+    """
+    VAE with a learnable K-component diagonal Gaussian mixture prior (fixed K).
+
+    :param n_components: K
+    :param kwargs: the VAE and training arguments of :class:`~sb3_melts.deep_clustering.base.VAEClusterer`
+    """
+
+    method_name = "gmvae"
+
+    def __init__(self, n_components: int = 10, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        if int(n_components) < 1:
+            raise ValueError(f"n_components must be >= 1, got {n_components}")
+        self.n_components = int(n_components)
+        self.method_name = f"gmvae{self.n_components}"
+        self._initialised = False
+
+    def _build_prior(self) -> None:
+        k, d = self.n_components, self.latent_dim
+        self.logits_ = th.nn.Parameter(th.zeros(k, device=self.device))
+        self.means_ = th.nn.Parameter(th.zeros(k, d, device=self.device))
+        self.log_variances_ = th.nn.Parameter(th.zeros(k, d, device=self.device))
+
+    def _prior_parameters(self) -> list[th.nn.Parameter]:
+        return [self.logits_, self.means_, self.log_variances_]
+
+    def _log_joint(self, z: th.Tensor) -> th.Tensor:
+        """(B, K) log pi_k + log N(z | m_k, s_k^2)."""
+        var = self.log_variances_.exp()
+        log_norm = -0.5 * (((z[:, None, :] - self.means_) ** 2) / var + self.log_variances_ + math.log(2 * math.pi)).sum(-1)
+        return th.log_softmax(self.logits_, dim=0) + log_norm
+
+    def _kl(self, mu: th.Tensor, logvar: th.Tensor, z: th.Tensor) -> th.Tensor:
+        if not self._initialised:
+            return kl_standard_normal(mu, logvar)
+        log_pi = th.log_softmax(self.logits_, dim=0)
+        # z is detached by the loop; the posterior over components gets its gradient through the prior's parameters.
+        q_c = th.softmax(self._log_joint(z), dim=1)
+        kl_z = kl_diag_gaussians(mu, logvar, self.means_, self.log_variances_.exp())
+        kl_c = (q_c * (th.log(q_c.clamp_min(1e-12)) - log_pi)).sum(dim=1)
+        return (q_c * kl_z).sum(dim=1) + kl_c
+
+    def _update_prior(self, z: np.ndarray, mu: np.ndarray) -> None:
+        if self._initialised:
+            return
+        if z.shape[0] < self.n_components:
+            raise ValueError(f"Cannot initialise a {self.n_components}-component mixture on {z.shape[0]} images")
+        gmm = _fit_gmm(z, self.n_components, self.seed)
+        with th.no_grad():
+            self.logits_.copy_(th.as_tensor(np.log(gmm.weights_), dtype=th.float32))
+            self.means_.copy_(th.as_tensor(gmm.means_, dtype=th.float32))
+            self.log_variances_.copy_(th.as_tensor(np.log(gmm.covariances_), dtype=th.float32))
+        self._initialised = True
+
+    @th.no_grad()
+    def _assign(self, mu: np.ndarray) -> np.ndarray:
+        z = th.as_tensor(mu, dtype=th.float32, device=self.device)
+        return self._log_joint(z).argmax(dim=1).cpu().numpy().astype(np.int64)
+
+    @th.no_grad()
+    def cluster_distributions(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if not getattr(self, "_initialised", False):
+            return np.ones(1), np.zeros((1, self.latent_dim)), np.ones((1, self.latent_dim))
+        return (
+            th.softmax(self.logits_, dim=0).cpu().numpy().astype(np.float64),
+            self.means_.cpu().numpy().astype(np.float64),
+            self.log_variances_.exp().cpu().numpy().astype(np.float64),
+        )
