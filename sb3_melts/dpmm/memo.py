@@ -1,0 +1,115 @@
+"""
+Memoized state of a fit: the data split into fixed batches, the responsibilities and per-batch sufficient statistics.
+
+Every batch keeps its own statistics (N, Sx, Sxx, entropy); a visit to a batch swaps its old statistics for new ones,
+so one lap costs one pass over the data and the whole-data statistics are always exact for the stored
+responsibilities. Unlike bnpy, the responsibilities themselves are stored as well (N x K floats): this makes every
+move (birth, merge, delete) exact on the whole data set, not only on the batch where it was proposed.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from sb3_melts.dpmm.elbo import NormalGammaPrior, Posterior, elbo, entropy_of_resp, local_step
+
+
+class MemoState:
+    """
+    Data in batch order, responsibilities, per-batch statistics and the current whole-data ELBO.
+
+    :param X: data already permuted into batch order, shape (N, D), float64
+    :param bounds: batch boundaries, ``bounds[b]:bounds[b + 1]`` is batch b
+    :param resp: initial responsibilities, shape (N, K), rows summing to 1
+    :param uids: stable ids of the K components (used by move bookkeeping)
+    :param prior: the Normal-Gamma prior
+    :param gamma0: DP concentration
+    """
+
+    def __init__(
+        self,
+        X: np.ndarray,
+        bounds: np.ndarray,
+        resp: np.ndarray,
+        uids: np.ndarray,
+        prior: NormalGammaPrior,
+        gamma0: float,
+    ) -> None:
+        self.X = X
+        self.X2 = X * X
+        self.bounds = bounds
+        self.prior = prior
+        self.gamma0 = gamma0
+        self.R = np.ascontiguousarray(resp, dtype=np.float64)
+        self.uids = np.asarray(uids, dtype=np.int64)
+        B, K, D = self.n_batches, self.R.shape[1], X.shape[1]
+        self.Nb = np.zeros((B, K))
+        self.Sxb = np.zeros((B, K, D))
+        self.Sxxb = np.zeros((B, K, D))
+        self.Hb = np.zeros((B, K))
+        self.recompute_all()
+
+    # ----------------------------------------------------------------------------------------------------------------
+    @property
+    def n_batches(self) -> int:
+        return len(self.bounds) - 1
+
+    @property
+    def n_components(self) -> int:
+        return int(self.R.shape[1])
+
+    def batch(self, b: int) -> slice:
+        return slice(int(self.bounds[b]), int(self.bounds[b + 1]))
+
+    def batch_of_rows(self, rows: np.ndarray) -> np.ndarray:
+        """Batch index of each (sorted or not) row index."""
+        return np.searchsorted(self.bounds, rows, side="right") - 1
+
+    # ----------------------------------------------------------------------------------------------------------------
+    def _store_batch_stats(self, b: int, r: np.ndarray, log_r: np.ndarray | None = None) -> None:
+        sl = self.batch(b)
+        self.Nb[b] = r.sum(0)
+        self.Sxb[b] = r.T @ self.X[sl]
+        self.Sxxb[b] = r.T @ self.X2[sl]
+        if log_r is None:
+            self.Hb[b] = entropy_of_resp(r)
+        else:
+            self.Hb[b] = -np.sum(r * log_r, axis=0)
+
+    def recompute_all(self) -> None:
+        """Recompute every batch's statistics from the stored responsibilities, then the ELBO."""
+        for b in range(self.n_batches):
+            self._store_batch_stats(b, self.R[self.batch(b)])
+        self.refresh()
+
+    def refresh(self) -> None:
+        """Whole-data statistics, optimal global parameters and ELBO for the stored batch statistics."""
+        self.N = np.maximum(self.Nb.sum(0), 0.0)
+        self.Sx = self.Sxb.sum(0)
+        self.Sxx = self.Sxxb.sum(0)
+        self.H = self.Hb.sum(0)
+        self.L, self.post = elbo(self.prior, self.gamma0, self.N, self.Sx, self.Sxx, self.H)
+
+    def visit(self, b: int) -> None:
+        """Memoized update of batch b: local step at the current global parameters, swap its statistics, global step."""
+        sl = self.batch(b)
+        r, log_r = local_step(self.X[sl], self.post, self.X2[sl])
+        self.R[sl] = r
+        self._store_batch_stats(b, r, log_r)
+        self.refresh()
+
+    # ----------------------------------------------------------------------------------------------------------------
+    def permute(self, order: np.ndarray) -> None:
+        """Reorder (or subset) the components; statistics are permuted, not recomputed."""
+        self.R = np.ascontiguousarray(self.R[:, order])
+        self.uids = self.uids[order]
+        self.Nb, self.Sxb, self.Sxxb, self.Hb = self.Nb[:, order], self.Sxb[:, order], self.Sxxb[:, order], self.Hb[:, order]
+        self.refresh()
+
+    def sorted_order(self, N: np.ndarray | None = None) -> np.ndarray:
+        """Components by decreasing size (stable), the order that maximises L_alloc in practice."""
+        return np.argsort(-(self.N if N is None else N), kind="stable")
+
+    def elbo_of(self, N: np.ndarray, Sx: np.ndarray, Sxx: np.ndarray, H: np.ndarray) -> tuple[float, Posterior]:
+        """ELBO of candidate whole-data statistics (in the given order)."""
+        return elbo(self.prior, self.gamma0, N, Sx, Sxx, H)

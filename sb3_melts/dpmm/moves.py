@@ -1,0 +1,404 @@
+"""
+Birth, merge, delete and sort moves on a :class:`~sb3_melts.dpmm.memo.MemoState`.
+
+Every move builds a complete candidate state (responsibilities of all points, hence exact whole-data statistics and
+entropy), evaluates its full ELBO and is accepted only by bnpy's tests: a birth iff the ELBO rises, a merge, delete
+or sort iff it does not fall. The accepted state replaces the old one, so the ELBO never decreases.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from sb3_melts.dpmm.elbo import (
+    NormalGammaPrior,
+    elbo_alloc,
+    expected_log_pi,
+    expected_loglik,
+    global_step,
+    pair_merge_data_gain,
+)
+from sb3_melts.dpmm.memo import MemoState
+
+# Points whose responsibility for a birth target is below this keep it on one of the new components (the
+# "remainder"): their share is exact, it just is not re-optimised, which saves a pass over all N points per proposal.
+EXTEND_MIN_RESP = 1e-4
+
+
+@dataclass(frozen=True)
+class BirthSettings:
+    """Birth-move settings (bnpy names in brackets)."""
+
+    n_fresh: int  # new components per proposal [b_Kfresh]
+    min_size: float  # min mass of a target in the batch and of every new component [b_minNumAtoms*]
+    min_resp: float  # min responsibility of a target atom used to seed the proposal [b_minRespForEachTargetAtom]
+    kmeans_iters: int  # Lloyd iterations after k-means++ seeding [b_NiterForBregmanKMeans]
+    refine_steps: int  # restricted local/global steps on the batch [b_nRefineSteps]
+    extend_steps: int  # restricted steps on all of the target's points before judging the proposal
+    reactivate_change: float  # retry a failed target once its size changed by this fraction
+    max_components: int  # Kmax
+
+
+# --------------------------------------------------------------------------------------------------------------------
+# helpers
+# --------------------------------------------------------------------------------------------------------------------
+def _softmax_rows(log_p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    log_p = log_p - np.max(log_p, axis=1, keepdims=True)
+    log_p -= np.log(np.sum(np.exp(log_p), axis=1, keepdims=True))
+    return np.exp(log_p), log_p
+
+
+def _weighted_stats(r: np.ndarray, X: np.ndarray, X2: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    return r.sum(0), r.T @ X, r.T @ X2
+
+
+def _sample_index(p: np.ndarray, rng: np.random.Generator) -> int:
+    c = np.cumsum(p)
+    return int(min(np.searchsorted(c, rng.random() * c[-1], side="right"), len(p) - 1))
+
+
+def weighted_kmeans(
+    Z: np.ndarray, w: np.ndarray, n_clusters: int, n_iter: int, rng: np.random.Generator
+) -> np.ndarray:
+    """
+    Weighted k-means++ seeding followed by Lloyd iterations (the cheap proposal of a birth).
+
+    :param Z: points (already standardised by the target's scale), shape (n, D)
+    :param w: weights, shape (n,)
+    :param n_clusters: the number of seeds asked for (fewer when the points have fewer distinct values)
+    :param n_iter: Lloyd iterations
+    :param rng: random generator
+    :return: hard labels in [0, J), J <= n_clusters, every label used
+    """
+    first = _sample_index(w, rng)
+    centers = [Z[first]]
+    d2 = np.sum((Z - Z[first]) ** 2, axis=1)
+    for _ in range(1, n_clusters):
+        pw = w * d2
+        if not np.sum(pw) > 0.0:
+            break  # every point coincides with a seed
+        idx = _sample_index(pw, rng)
+        centers.append(Z[idx])
+        d2 = np.minimum(d2, np.sum((Z - Z[idx]) ** 2, axis=1))
+    C = np.array(centers)
+    z2 = np.sum(Z * Z, axis=1, keepdims=True)
+    labels = np.zeros(len(Z), dtype=np.int64)
+    for it in range(n_iter + 1):
+        dist = z2 - 2.0 * Z @ C.T + np.sum(C * C, axis=1)[None, :]
+        labels = np.argmin(dist, axis=1)
+        mass = np.bincount(labels, weights=w, minlength=len(C))
+        used = mass > 0
+        if it == n_iter:
+            break
+        C = (np.eye(len(C))[labels] * w[:, None]).T @ Z
+        C = C[used] / mass[used, None]
+    _, labels = np.unique(labels, return_inverse=True)
+    return labels
+
+
+def _restricted_resp(
+    X: np.ndarray, X2: np.ndarray, r_target: np.ndarray, prior: NormalGammaPrior, gamma0: float, N: np.ndarray,
+    Sx: np.ndarray, Sxx: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Restricted local step: redistribute each point's target responsibility over the new components only."""
+    post = global_step(prior, gamma0, N, Sx, Sxx)
+    log_w = np.log(N + 1e-3) - np.log(np.sum(N + 1e-3))
+    S, log_S = _softmax_rows(expected_loglik(X, post, X2) + log_w[None, :])
+    return r_target[:, None] * S, log_S
+
+
+# --------------------------------------------------------------------------------------------------------------------
+# sort
+# --------------------------------------------------------------------------------------------------------------------
+def sort_move(state: MemoState) -> bool:
+    """Reorder the components by decreasing size if that does not lower the ELBO (it raises L_alloc)."""
+    order = state.sorted_order()
+    if np.array_equal(order, np.arange(state.n_components)):
+        return False
+    L_sorted, _ = state.elbo_of(state.N[order], state.Sx[order], state.Sxx[order], state.H[order])
+    if L_sorted >= state.L:
+        state.permute(order)
+        return True
+    return False
+
+
+# --------------------------------------------------------------------------------------------------------------------
+# birth
+# --------------------------------------------------------------------------------------------------------------------
+def try_birth(state: MemoState, k: int, b: int, cfg: BirthSettings, rng: np.random.Generator, next_uid: int) -> int:
+    """
+    Propose to replace component ``k`` by up to ``n_fresh`` new ones; accept iff the whole-data ELBO rises.
+
+    The proposal is seeded by weighted k-means++ on the target's atoms in batch ``b``, refined there by restricted
+    local steps, then extended to every point of the target in the whole data set by vectorised restricted steps, and
+    cleaned up by merging new components while that raises the ELBO. So it is judged with exact whole-data statistics.
+
+    :param state: the memoized state (changed in place when accepted)
+    :param k: index of the target component
+    :param b: batch whose atoms seed the proposal
+    :param cfg: birth settings
+    :param rng: random generator
+    :param next_uid: first free component uid
+    :return: the number of components added (0 when rejected)
+    """
+    prior, gamma0 = state.prior, state.gamma0
+    budget = cfg.max_components - state.n_components + 1
+    n_fresh = min(cfg.n_fresh, budget)
+    if n_fresh < 2:
+        return 0
+    sl = state.batch(b)
+    rb = state.R[sl, k]
+    seed_mask = rb > cfg.min_resp
+    w = rb[seed_mask]
+    if w.size < 2 or w.sum() < cfg.min_size:
+        return 0
+    Xb, X2b = state.X[sl][seed_mask], state.X2[sl][seed_mask]
+    scale = np.sqrt(state.post.expected_var[k])
+    labels = weighted_kmeans(Xb / scale, w, n_fresh, cfg.kmeans_iters, rng)
+    if labels.max() < 1:
+        return 0
+    r = w[:, None] * np.eye(labels.max() + 1)[labels]
+    stats = _weighted_stats(r, Xb, X2b)
+    # Refinement on the batch: the new components are fitted to their share of the target's atoms.
+    for _ in range(cfg.refine_steps):
+        keep = stats[0] > 1.0
+        if keep.sum() < 2:
+            return 0
+        stats = tuple(s[keep] for s in stats)
+        r, _ = _restricted_resp(Xb, X2b, w, prior, gamma0, *stats)
+        stats = _weighted_stats(r, Xb, X2b)
+
+    # Extension to every point of the target in the whole data set.
+    atoms = np.flatnonzero(state.R[:, k] > EXTEND_MIN_RESP)
+    rA = state.R[atoms, k]
+    XA, X2A = state.X[atoms], state.X2[atoms]
+    # What the remainder (points below EXTEND_MIN_RESP) holds of the target: it stays on one new component as a whole.
+    rem_N = max(state.N[k] - rA.sum(), 0.0)
+    rem_Sx = state.Sx[k] - rA @ XA
+    rem_Sxx = np.maximum(state.Sxx[k] - rA @ X2A, 0.0)
+    h_atoms = -np.sum(rA * np.log(np.maximum(rA, 1e-300)))
+    rem_H = max(state.H[k] - h_atoms, 0.0)
+    # Scale the batch statistics up to the whole target so the first restricted step sees sensible weights.
+    frac = max(rA.sum(), 1e-12) / max(w.sum(), 1e-12)
+    stats = (stats[0] * frac, stats[1] * frac, stats[2] * frac)
+    RA = None
+    for _ in range(max(cfg.extend_steps, 1)):
+        RA, log_S = _restricted_resp(XA, X2A, rA, prior, gamma0, *stats)
+        stats = _weighted_stats(RA, XA, X2A)
+        keep = stats[0] >= cfg.min_size
+        while not keep.all():
+            if keep.sum() < 2:
+                return 0
+            stats = tuple(s[keep] for s in stats)
+            RA, log_S = _restricted_resp(XA, X2A, rA, prior, gamma0, *stats)
+            stats = _weighted_stats(RA, XA, X2A)
+            keep = stats[0] >= cfg.min_size
+    assert RA is not None
+    J = RA.shape[1]
+    if J < 2:
+        return 0
+    H_new = -np.sum(RA * np.log(np.maximum(RA, 1e-300)), axis=0)
+
+    others = np.delete(np.arange(state.n_components), k)
+
+    def proposal(RA_: np.ndarray, H_: np.ndarray) -> tuple[float, tuple[np.ndarray, ...], int]:
+        Nn, Sxn, Sxxn = _weighted_stats(RA_, XA, X2A)
+        j_rem = int(np.argmax(Nn))
+        Nn[j_rem] += rem_N
+        Sxn[j_rem] += rem_Sx
+        Sxxn[j_rem] += rem_Sxx
+        Hn = H_.copy()
+        Hn[j_rem] += rem_H
+        N_all = np.concatenate((state.N[others], Nn))
+        order = np.argsort(-N_all, kind="stable")
+        Sx_all = np.concatenate((state.Sx[others], Sxn))[order]
+        Sxx_all = np.concatenate((state.Sxx[others], Sxxn))[order]
+        H_all = np.concatenate((state.H[others], Hn))[order]
+        L, _ = state.elbo_of(N_all[order], Sx_all, Sxx_all, H_all)
+        return L, (RA_, Hn), j_rem
+
+    L_prop, _, _ = proposal(RA, H_new)
+    # Cleanup: greedily merge pairs of new components while that raises the ELBO (exact merged entropy on the atoms).
+    while J > 2:
+        best = (L_prop, None)
+        for i in range(J):
+            for j in range(i + 1, J):
+                merged = RA[:, i] + RA[:, j]
+                RA_m = np.delete(RA, j, axis=1)
+                RA_m[:, i] = merged
+                H_m = np.delete(H_new, j)
+                H_m[i] = -np.sum(merged * np.log(np.maximum(merged, 1e-300)))
+                L_m, _, _ = proposal(RA_m, H_m)
+                if L_m > best[0]:
+                    best = (L_m, (RA_m, H_m))
+        if best[1] is None:
+            break
+        L_prop, (RA, H_new) = best[0], best[1]
+        J -= 1
+
+    if not L_prop > state.L:
+        return 0
+
+    # Accept: the remainder component takes column k (its non-atom rows keep their responsibility), the others are
+    # appended; then the whole state is put in decreasing-size order, as the proposal was evaluated.
+    _, _, j_rem = proposal(RA, H_new)
+    new_cols = [j for j in range(J) if j != j_rem]
+    R = state.R
+    R[atoms, k] = RA[:, j_rem]
+    extra = np.zeros((R.shape[0], len(new_cols)))
+    extra[atoms] = RA[:, new_cols]
+    state.R = np.ascontiguousarray(np.hstack((R, extra)))
+    state.uids = np.concatenate((state.uids, np.arange(next_uid, next_uid + len(new_cols))))
+    B = state.n_batches
+    D = state.X.shape[1]
+    state.Nb = np.hstack((state.Nb, np.zeros((B, len(new_cols)))))
+    state.Sxb = np.concatenate((state.Sxb, np.zeros((B, len(new_cols), D))), axis=1)
+    state.Sxxb = np.concatenate((state.Sxxb, np.zeros((B, len(new_cols), D))), axis=1)
+    state.Hb = np.hstack((state.Hb, np.zeros((B, len(new_cols)))))
+    cols = np.concatenate(([k], np.arange(state.n_components - len(new_cols), state.n_components)))
+    _recompute_columns(state, cols)
+    state.permute(state.sorted_order())
+    return len(new_cols)
+
+
+def _recompute_columns(state: MemoState, cols: np.ndarray) -> None:
+    """Recompute the per-batch statistics of some columns from the stored responsibilities."""
+    for b in range(state.n_batches):
+        sl = state.batch(b)
+        r = state.R[sl][:, cols]
+        state.Nb[b, cols] = r.sum(0)
+        state.Sxb[b, cols] = r.T @ state.X[sl]
+        state.Sxxb[b, cols] = r.T @ state.X2[sl]
+        state.Hb[b, cols] = -np.sum(r * np.log(np.maximum(r, 1e-300)), axis=0)
+    state.refresh()
+
+
+# --------------------------------------------------------------------------------------------------------------------
+# merge
+# --------------------------------------------------------------------------------------------------------------------
+def _merged_entropy_per_batch(state: MemoState, a: int, b: int) -> np.ndarray:
+    out = np.empty(state.n_batches)
+    for t in range(state.n_batches):
+        sl = state.batch(t)
+        r = state.R[sl, a] + state.R[sl, b]
+        out[t] = -np.sum(r * np.log(np.maximum(r, 1e-300)))
+    return out
+
+
+def merge_moves(state: MemoState, tol: float, max_merges: int, next_uid: int) -> int:
+    """
+    Greedy merges, ranked by an upper bound of the ELBO gain, each accepted iff the exact ELBO does not fall.
+
+    The bound is the exact change of L_data + L_alloc (with the merged state sorted by size) and no entropy loss
+    (merging never raises the entropy); the exact merged entropy is computed from the stored responsibilities only for
+    pairs whose bound passes, and cached by uid pair. After every accepted merge the ranking is redone, so chains of
+    merges (three duplicates into one) happen in the same lap.
+
+    :param state: the memoized state (changed in place)
+    :param tol: an accepted merge may lower the ELBO by at most this (absolute; 0 = never)
+    :param max_merges: the most merges in this call
+    :param next_uid: first free component uid (a merged component gets a new uid)
+    :return: the number of merges accepted
+    """
+    cache: dict[tuple[int, int], np.ndarray] = {}
+    n_merged = 0
+    while n_merged < max_merges and state.n_components >= 2:
+        K = state.n_components
+        N, Sx, Sxx, H = state.N, state.Sx, state.Sxx, state.H
+        gain = pair_merge_data_gain(state.prior, N, Sx, Sxx)
+        ia, ib = np.triu_indices(K, 1)
+        Nm = np.tile(N, (len(ia), 1))
+        rows = np.arange(len(ia))
+        Nm[rows, ia] += N[ib]
+        Nm[rows, ib] = -1.0
+        Nm = -np.sort(-Nm, axis=1)[:, : K - 1]
+        d_alloc = elbo_alloc(Nm, state.gamma0) - elbo_alloc(N, state.gamma0)
+        bound = gain[ia, ib] + d_alloc
+        cand = np.flatnonzero(bound >= -tol)
+        cand = cand[np.argsort(-bound[cand], kind="stable")]
+        accepted = False
+        for p in cand:
+            a, b = int(ia[p]), int(ib[p])
+            key = (int(state.uids[a]), int(state.uids[b]))
+            if key not in cache:
+                cache[key] = _merged_entropy_per_batch(state, a, b)
+            Hab = cache[key]
+            L_prop = state.L + bound[p] + (Hab.sum() - H[a] - H[b])
+            if L_prop >= state.L - tol:
+                _apply_merge(state, a, b, Hab, next_uid + n_merged)
+                n_merged += 1
+                accepted = True
+                break
+        if not accepted:
+            break
+    return n_merged
+
+
+def _apply_merge(state: MemoState, a: int, b: int, Hab: np.ndarray, uid: int) -> None:
+    state.R[:, a] += state.R[:, b]
+    state.Nb[:, a] += state.Nb[:, b]
+    state.Sxb[:, a] += state.Sxb[:, b]
+    state.Sxxb[:, a] += state.Sxxb[:, b]
+    state.Hb[:, a] = Hab
+    state.uids[a] = uid
+    keep = np.delete(np.arange(state.n_components), b)
+    state.permute(keep)
+    state.permute(state.sorted_order())
+
+
+# --------------------------------------------------------------------------------------------------------------------
+# delete
+# --------------------------------------------------------------------------------------------------------------------
+def delete_moves(state: MemoState, max_size: float, tol: float) -> int:
+    """
+    Delete small components (mass below ``max_size``): their points' responsibility is redistributed over the other
+    components by a restricted local step; accepted iff the ELBO does not fall (an empty component always goes).
+
+    :param state: the memoized state (changed in place)
+    :param max_size: components lighter than this are candidates
+    :param tol: an accepted delete may lower the ELBO by at most this (absolute)
+    :return: the number of components deleted
+    """
+    n_deleted = 0
+    tried: set[int] = set()
+    while state.n_components >= 2:
+        small = [k for k in np.argsort(state.N, kind="stable") if state.N[k] < max_size and int(state.uids[k]) not in tried]
+        if not small:
+            break
+        k = int(small[0])
+        tried.add(int(state.uids[k]))
+        others = np.delete(np.arange(state.n_components), k)
+        rows = np.flatnonzero(state.R[:, k] > 0.0)
+        R_old = state.R[rows][:, others]
+        if rows.size:
+            post = state.post
+            sub = type(post)(
+                nu=post.nu[others], kappa=post.kappa[others], m=post.m[others], beta=post.beta[others],
+                eta1=post.eta1[others], eta0=post.eta0[others],
+            )
+            log_p = expected_loglik(state.X[rows], sub, state.X2[rows]) + expected_log_pi(sub.eta1, sub.eta0)[None, :]
+            S, _ = _softmax_rows(log_p)
+            R_new = R_old + state.R[rows, k][:, None] * S
+        else:
+            R_new = R_old
+        dN = R_new.sum(0) - R_old.sum(0)
+        dR = R_new - R_old
+        dSx = dR.T @ state.X[rows]
+        dSxx = dR.T @ state.X2[rows]
+        dH = -np.sum(R_new * np.log(np.maximum(R_new, 1e-300)), axis=0) + np.sum(R_old * np.log(np.maximum(R_old, 1e-300)), axis=0)
+        N_p = state.N[others] + dN
+        order = np.argsort(-N_p, kind="stable")
+        L_p, _ = state.elbo_of(
+            N_p[order], (state.Sx[others] + dSx)[order], (state.Sxx[others] + dSxx)[order], (state.H[others] + dH)[order]
+        )
+        if L_p >= state.L - tol:
+            if rows.size:
+                state.R[np.ix_(rows, others)] = R_new
+            state.R[:, k] = 0.0
+            state.permute(others)
+            _recompute_columns(state, np.arange(state.n_components))
+            state.permute(state.sorted_order())
+            n_deleted += 1
+    return n_deleted
