@@ -1,0 +1,570 @@
+"""
+Meta-evaluation on the test split of a task suite: zero-shot and few-shot returns per test task and per base
+task, adaptation after task switches on non-stationary envs, and the quality of the DPMM's clusters.
+
+The evaluation functions (:func:`run_episode`, :func:`evaluate_tasks`, :func:`steps_to_recover`) work on any
+model with SB3's ``predict(obs, state, episode_start, deterministic)``; :class:`MetaEvalCallback` calls them
+during ``learn()`` and writes tensorboard scalars, ``eval.csv``, ``eval_tasks.csv``, latent dumps and
+``best_model.zip``.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback
+
+
+def _clustering_scores(labels_true: np.ndarray, labels_pred: np.ndarray) -> tuple[float, float]:
+    """ARI and NMI of predicted clusters against the true base tasks (the vae helper's module when present)."""
+    try:
+        from sb3_melts.common import clustering_metrics as cm  # type: ignore[attr-defined]
+
+        return float(cm.ari(labels_true, labels_pred)), float(cm.nmi(labels_true, labels_pred))
+    except (ImportError, AttributeError):
+        from sklearn.metrics import adjusted_rand_score, normalized_mutual_info_score
+
+        return float(adjusted_rand_score(labels_true, labels_pred)), float(normalized_mutual_info_score(labels_true, labels_pred))
+
+
+def steps_to_recover(rewards: np.ndarray, window: int = 10, fraction: float = 0.9) -> float:
+    """
+    Steps an agent needs after a task switch to reach the reward level it settles at.
+
+    Let ``m[k]`` be the mean reward over the ``window`` steps ``k .. k + window - 1`` after the switch
+    (step 0 is the first step rewarded by the new task), ``settled = m[-1]`` (the last full window before the
+    next switch or the episode end) and ``low = min(m)``. The agent has recovered at the first ``k`` with
+    ``m[k] >= settled - (1 - fraction) * (settled - low)``, i.e. once it has closed ``fraction`` of the gap
+    between its worst moment after the switch and the level it settles at. An agent that adapts at once gets
+    0. This measures the *speed* of adaptation; how good the settled level is shows in the segment return.
+
+    :param rewards: the rewards of one segment, from the switch step up to (excluding) the next switch
+    :param window: moving-average window in steps
+    :param fraction: the share of the gap that counts as recovered, in (0, 1]
+    :return: the number of steps, or NaN when the segment is shorter than ``2 * window`` (too short to tell)
+    """
+    if window < 1:
+        raise ValueError(f"window must be >= 1, got {window}")
+    if not 0.0 < fraction <= 1.0:
+        raise ValueError(f"fraction must be in (0, 1], got {fraction}")
+    rewards = np.asarray(rewards, dtype=np.float64).reshape(-1)
+    if rewards.size < 2 * window:
+        return math.nan
+    moving = np.convolve(rewards, np.ones(window) / window, mode="valid")  # (len - window + 1,)
+    settled, low = moving[-1], moving.min()
+    threshold = settled - (1.0 - fraction) * (settled - low)
+    # tiny tolerance: a flat reward curve must count as recovered at once despite float rounding
+    return float(np.argmax(moving >= threshold - 1e-12 * max(1.0, abs(settled))))
+
+
+@dataclass
+class EpisodeResult:
+    """What one evaluation episode produced."""
+
+    episode_return: float
+    length: int
+    rewards: np.ndarray
+    base_task_ids: np.ndarray
+    switch_steps: list[int] = field(default_factory=list)
+    observations: np.ndarray | None = None
+
+
+def run_episode(
+    model: Any,
+    env: gym.Env,
+    task: Any = None,
+    seed: int | None = None,
+    deterministic: bool = True,
+    state: Any = None,
+    episode_start: bool = True,
+    keep_observations: bool = False,
+) -> tuple[EpisodeResult, Any]:
+    """
+    Roll out one episode with ``model.predict``.
+
+    :param model: anything with SB3's ``predict(obs, state=, episode_start=, deterministic=)``
+    :param env: a (non-vectorised) gymnasium env, wrapped as the model expects (e.g. ``ContextObservation``)
+    :param task: the task to set through ``reset(options={"task": task})``; None lets the env draw one
+    :param seed: seed of the reset (initial-state noise); None continues the env's generator
+    :param deterministic: deterministic actions
+    :param state: the model's recurrent state carried in from a previous episode (few-shot), None for none
+    :param episode_start: whether the model should treat the first step as an episode start
+    :param keep_observations: also return the observations (for task inference on them)
+    :return: the episode's result and the model's state at the end
+    """
+    obs, info = env.reset(seed=seed, options=None if task is None else {"task": task})
+    rewards, base_ids, switches, observations = [], [], [], []
+    start = np.array([episode_start])
+    done = False
+    while not done:
+        if keep_observations:
+            observations.append(np.asarray(obs).copy())
+        action, state = model.predict(obs, state=state, episode_start=start, deterministic=deterministic)
+        start = np.array([False])
+        obs, reward, terminated, truncated, info = env.step(action)
+        if info.get("task_switched", False):
+            switches.append(len(rewards))
+        rewards.append(float(reward))
+        base_ids.append(int(info.get("base_task_id", -1)))
+        done = bool(terminated or truncated)
+    result = EpisodeResult(
+        episode_return=float(np.sum(rewards)),
+        length=len(rewards),
+        rewards=np.asarray(rewards),
+        base_task_ids=np.asarray(base_ids, dtype=np.int64),
+        switch_steps=switches,
+        observations=np.stack(observations) if keep_observations and observations else None,
+    )
+    return result, state
+
+
+@dataclass
+class MetaEvalResult:
+    """The numbers of one meta-evaluation (see :func:`evaluate_tasks`)."""
+
+    tasks: list[Any]
+    returns: np.ndarray  # (n_tasks,) zero-shot return, mean over n_episodes
+    few_shot_returns: np.ndarray | None  # (n_tasks,) or None when few_shot == 0
+    base_tasks: tuple[str, ...]
+    switch_returns: list[float] = field(default_factory=list)  # one per task switch
+    switch_recovery: list[float] = field(default_factory=list)  # steps to recover per switch (NaN: too short)
+    latents: np.ndarray | None = None  # (N, latent_dim)
+    latent_base_task_ids: np.ndarray | None = None  # (N,)
+    latent_clusters: np.ndarray | None = None  # (N,) or None without a DPMM
+
+    @property
+    def mean(self) -> float:
+        return float(np.mean(self.returns))
+
+    def per_base_task(self, returns: np.ndarray | None = None) -> dict[str, float]:
+        """Mean return per base task (NaN for a base task without test tasks)."""
+        returns = self.returns if returns is None else returns
+        ids = np.array([int(task.base_task_id) for task in self.tasks])
+        return {
+            name: float(np.mean(returns[ids == i])) if np.any(ids == i) else math.nan for i, name in enumerate(self.base_tasks)
+        }
+
+
+def _infer_task(model: Any, observations: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """Latent means and (with a DPMM) clusters from ``model.infer_task``; (None, None) for models without it."""
+    infer = getattr(model, "infer_task", None)
+    if infer is None or observations.size == 0:
+        return None, None
+    out = infer(observations)
+    if isinstance(out, dict):
+        mean = out.get("mean", out.get("latent", out.get("mu")))
+        cluster = out.get("cluster")
+    elif isinstance(out, tuple):
+        mean, cluster = out[0], (out[1] if len(out) > 1 else None)
+    else:
+        mean, cluster = out, None
+    mean = None if mean is None else np.asarray(mean.detach().cpu() if hasattr(mean, "detach") else mean, dtype=np.float64)
+    if cluster is not None:
+        cluster = np.asarray(cluster.detach().cpu() if hasattr(cluster, "detach") else cluster).reshape(-1).astype(np.int64)
+    return mean, cluster
+
+
+def evaluate_tasks(
+    model: Any,
+    env: gym.Env,
+    tasks: list[Any] | None = None,
+    n_episodes: int = 1,
+    few_shot: int = 0,
+    seed: int = 0,
+    deterministic: bool = True,
+    recovery_window: int = 10,
+    recovery_fraction: float = 0.9,
+    latent_points: int = 800,
+    latent_skip: int = 0,
+) -> MetaEvalResult:
+    """
+    Meta-evaluate a model on every task of a split.
+
+    Zero-shot (the paper's protocol): for each task, ``n_episodes`` fresh episodes with deterministic actions,
+    the task set through ``reset(options={"task": task})``; the model must infer the task inside the episode.
+    Episode ``j`` of task ``i`` is reset with seed ``seed + 1000 * j + i``, so every evaluation of a run sees the
+    same initial states and numbers are comparable over training.
+
+    Few-shot (PEARL's protocol, ``few_shot = k > 0``): ``k`` exploration episodes with stochastic actions on the
+    same task, then one deterministic episode whose return is reported. The model's recurrent ``state`` from
+    ``predict`` is carried across the ``k + 1`` episodes (``episode_start`` is only True at the first). For
+    stateless models (SAC, and SACMelts, whose context lives in the observation and is cleared at every reset)
+    the exploration episodes cannot inform the last one, so few-shot equals zero-shot up to the seeds; the
+    option exists to compare with models that carry memory across episodes.
+
+    Non-stationary envs (``info["task_switched"]``): every switch contributes the return of its segment (from
+    the switch to the next switch or the episode end) and :func:`steps_to_recover`.
+
+    Task inference: when the model has ``infer_task``, the latent means (and DPMM clusters) of up to
+    ``latent_points`` observations, spread evenly over the zero-shot episodes, are returned with their true base
+    task. ``latent_skip`` drops the first steps of each episode, whose context window is still (partly) empty.
+
+    :return: a :class:`MetaEvalResult`
+    """
+    if n_episodes < 1:
+        raise ValueError(f"n_episodes must be >= 1, got {n_episodes}")
+    if few_shot < 0:
+        raise ValueError(f"few_shot must be >= 0, got {few_shot}")
+    unwrapped = env.unwrapped
+    tasks = list(unwrapped.tasks("test")) if tasks is None else list(tasks)
+    if not tasks:
+        raise ValueError("evaluate_tasks got an empty task list")
+    base_tasks = tuple(getattr(unwrapped, "base_tasks", ()))
+    wants_latents = getattr(model, "infer_task", None) is not None and latent_points > 0
+    returns = np.zeros(len(tasks))
+    few = np.zeros(len(tasks)) if few_shot > 0 else None
+    switch_returns: list[float] = []
+    switch_recovery: list[float] = []
+    kept_obs, kept_ids = [], []
+    for i, task in enumerate(tasks):
+        episode_returns = []
+        for j in range(n_episodes):
+            result, _ = run_episode(
+                model, env, task, seed=seed + 1000 * j + i, deterministic=deterministic, keep_observations=wants_latents
+            )
+            episode_returns.append(result.episode_return)
+            # only the segments that start at a switch (the first one starts at the reset)
+            bounds = [*result.switch_steps, result.length]
+            for start, stop in zip(bounds[:-1], bounds[1:], strict=True):
+                switch_returns.append(float(result.rewards[start:stop].sum()))
+                switch_recovery.append(steps_to_recover(result.rewards[start:stop], recovery_window, recovery_fraction))
+            if wants_latents and result.observations is not None and result.length > latent_skip:
+                kept_obs.append(result.observations[latent_skip:])
+                kept_ids.append(result.base_task_ids[latent_skip:])
+        returns[i] = float(np.mean(episode_returns))
+        if few is not None:
+            state, start = None, True
+            for j in range(few_shot):
+                _, state = run_episode(
+                    model, env, task, seed=seed + 500_000 + 1000 * j + i, deterministic=False, state=state, episode_start=start
+                )
+                start = False
+            result, _ = run_episode(
+                model, env, task, seed=seed + 500_000 + 1000 * few_shot + i, deterministic=True, state=state, episode_start=start
+            )
+            few[i] = result.episode_return
+    latents = latent_ids = clusters = None
+    if kept_obs:
+        observations, ids = np.concatenate(kept_obs), np.concatenate(kept_ids)
+        pick = np.unique(np.linspace(0, len(observations) - 1, min(latent_points, len(observations))).astype(np.int64))
+        latents, clusters = _infer_task(model, observations[pick])
+        latent_ids = ids[pick] if latents is not None else None
+    return MetaEvalResult(
+        tasks=tasks,
+        returns=returns,
+        few_shot_returns=few,
+        base_tasks=base_tasks,
+        switch_returns=switch_returns,
+        switch_recovery=switch_recovery,
+        latents=latents,
+        latent_base_task_ids=latent_ids,
+        latent_clusters=clusters,
+    )
+
+
+def dpmm_n_components(model: Any) -> int | None:
+    """The number of DPMM clusters of a SACMelts model with a fitted DPMM prior, else None."""
+    for owner in (model, getattr(model, "policy", None)):
+        for name in ("prior", "task_prior"):
+            prior = getattr(owner, name, None)
+            if prior is None:
+                continue
+            n = getattr(prior, "n_components", None)
+            if n is None:
+                n = getattr(getattr(prior, "dpmm", None), "n_components_", None)
+            if n is not None:
+                return int(n)
+    return None
+
+
+def format_return_table(result: MetaEvalResult, title: str = "Zero-shot return on the test tasks") -> str:
+    """A markdown table: mean, std, min, max and the number of test tasks per base task, and overall."""
+    ids = np.array([int(task.base_task_id) for task in result.tasks])
+    lines = [f"### {title}", "", "| base task | tasks | mean | std | min | max |", "|---|---:|---:|---:|---:|---:|"]
+    for i, name in enumerate(result.base_tasks):
+        r = result.returns[ids == i]
+        if r.size:
+            lines.append(f"| {name} | {r.size} | {r.mean():.2f} | {r.std():.2f} | {r.min():.2f} | {r.max():.2f} |")
+    r = result.returns
+    lines.append(f"| **all** | {r.size} | **{r.mean():.2f}** | {r.std():.2f} | {r.min():.2f} | {r.max():.2f} |")
+    return "\n".join(lines) + "\n"
+
+
+def write_return_table(result: MetaEvalResult, folder: str, stem: str = "zero_shot_returns") -> tuple[str, str]:
+    """
+    Write the per-task returns as ``<stem>.csv`` and the per-base-task table as ``<stem>.md``.
+
+    :return: the two paths
+    """
+    os.makedirs(folder, exist_ok=True)
+    csv_path, md_path = os.path.join(folder, f"{stem}.csv"), os.path.join(folder, f"{stem}.md")
+    with open(csv_path, "w", newline="") as file:
+        writer = csv.writer(file)
+        writer.writerow(["task_index", "base_task", "base_task_id", "target", "return"])
+        for i, (task, ret) in enumerate(zip(result.tasks, result.returns, strict=True)):
+            writer.writerow([i, task.base_task, task.base_task_id, " ".join(f"{t:g}" for t in task.target), f"{ret:.6g}"])
+    with open(md_path, "w") as file:
+        file.write(format_return_table(result))
+    return csv_path, md_path
+
+
+class MetaEvalCallback(BaseCallback):
+    """
+    Meta-evaluate on the test split every ``eval_freq`` environment steps (see :func:`evaluate_tasks`).
+
+    Every evaluation logs to the model's logger (``eval/zero_shot_return``, ``eval/base_task/<name>``,
+    ``eval/few_shot_return``, ``eval/ns/*``, ``eval/dpmm/*``), appends one row to ``<log_path>/eval.csv`` and
+    one row per task to ``<log_path>/eval_tasks.csv``, dumps the latents to ``<log_path>/latents/`` and saves
+    ``best_model.zip`` when the mean zero-shot return improves. ``eval_freq`` counts environment steps over all
+    training envs (``model.num_timesteps``), not callback calls, so it does not depend on ``n_envs``.
+
+    :param eval_env: a single (non-vectorised) env on the test split, wrapped as the model needs
+    :param eval_freq: evaluate every this many environment steps; <= 0 evaluates only at the end
+    :param log_path: folder for the CSV files, latents and the best model; None keeps only the logger output
+    :param n_eval_episodes: zero-shot episodes per test task (the paper: 1)
+    :param few_shot: exploration episodes before the few-shot episode (0: no few-shot evaluation)
+    :param tasks: the tasks to evaluate on; None takes ``eval_env.unwrapped.tasks("test")``
+    :param seed: base seed of the evaluation resets
+    :param recovery_window: moving-average window of :func:`steps_to_recover`
+    :param recovery_fraction: share of the gap that counts as recovered
+    :param latent_points: latents dumped per evaluation (0: none)
+    :param latent_skip: first steps of each episode left out of the latent dump (empty context window)
+    :param eval_at_end: also evaluate once when training ends (if the last evaluation is older)
+    :param save_best: keep ``best_model.zip``
+    :param verbose: 1 prints a line per evaluation
+    """
+
+    def __init__(
+        self,
+        eval_env: gym.Env,
+        eval_freq: int,
+        log_path: str | None = None,
+        n_eval_episodes: int = 1,
+        few_shot: int = 0,
+        tasks: list[Any] | None = None,
+        seed: int = 0,
+        recovery_window: int = 10,
+        recovery_fraction: float = 0.9,
+        latent_points: int = 800,
+        latent_skip: int = 0,
+        eval_at_end: bool = True,
+        save_best: bool = True,
+        verbose: int = 1,
+    ) -> None:
+        super().__init__(verbose=verbose)
+        if isinstance(eval_env, gym.vector.VectorEnv) or hasattr(eval_env, "num_envs"):
+            raise TypeError("MetaEvalCallback needs a single gymnasium env, not a vectorised one")
+        if n_eval_episodes < 1:
+            raise ValueError(f"n_eval_episodes must be >= 1, got {n_eval_episodes}")
+        if few_shot < 0:
+            raise ValueError(f"few_shot must be >= 0, got {few_shot}")
+        self.eval_env = eval_env
+        self.eval_freq = int(eval_freq)
+        self.log_path = log_path
+        self.n_eval_episodes = n_eval_episodes
+        self.few_shot = few_shot
+        self.tasks = list(eval_env.unwrapped.tasks("test")) if tasks is None else list(tasks)
+        self.base_tasks = tuple(eval_env.unwrapped.base_tasks)
+        self.seed = seed
+        self.recovery_window = recovery_window
+        self.recovery_fraction = recovery_fraction
+        self.latent_points = latent_points
+        self.latent_skip = latent_skip
+        self.eval_at_end = eval_at_end
+        self.save_best = save_best
+        self.best_mean_return = -math.inf
+        self.last_eval_timesteps = -1
+        self.n_evaluations = 0
+        self.last_result: MetaEvalResult | None = None
+        self._next_eval = max(self.eval_freq, 1)
+        self.columns = [
+            "timesteps",
+            "time_s",
+            "return_mean",
+            "return_std",
+            "return_min",
+            "return_max",
+            *[f"return/{name}" for name in self.base_tasks],
+            "few_shot_return_mean",
+            "ns_switches",
+            "ns_segment_return_mean",
+            "ns_steps_to_recover_mean",
+            "dpmm_k",
+            "dpmm_ari",
+            "dpmm_nmi",
+        ]
+
+    # -- persistence (checkpoint / resume) --------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "best_mean_return": self.best_mean_return,
+            "last_eval_timesteps": self.last_eval_timesteps,
+            "n_evaluations": self.n_evaluations,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.best_mean_return = float(state["best_mean_return"])
+        self.last_eval_timesteps = int(state["last_eval_timesteps"])
+        self.n_evaluations = int(state["n_evaluations"])
+
+    def truncate_after(self, timesteps: int) -> None:
+        """Drop CSV rows of evaluations after ``timesteps`` (written after the checkpoint a run resumes from)."""
+        if self.log_path is None:
+            return
+        for name in ("eval.csv", "eval_tasks.csv"):
+            path = os.path.join(self.log_path, name)
+            if not os.path.exists(path):
+                continue
+            with open(path, newline="") as file:
+                rows = list(csv.reader(file))
+            if not rows:
+                continue
+            kept = [rows[0]] + [row for row in rows[1:] if row and int(float(row[0])) <= timesteps]
+            tmp = path + ".tmp"
+            with open(tmp, "w", newline="") as file:
+                csv.writer(file).writerows(kept)
+            os.replace(tmp, path)
+
+    # -- hooks ----------------------------------------------------------------------------------------
+    def _init_callback(self) -> None:
+        self._start_time = time.time()
+        if self.log_path is not None:
+            os.makedirs(self.log_path, exist_ok=True)
+        # continue the schedule where a resumed run left it
+        if self.eval_freq > 0:
+            self._next_eval = (self.model.num_timesteps // self.eval_freq + 1) * self.eval_freq
+
+    def _on_step(self) -> bool:
+        if self.eval_freq > 0 and self.num_timesteps >= self._next_eval:
+            self._next_eval = (self.num_timesteps // self.eval_freq + 1) * self.eval_freq
+            self.evaluate()
+        return True
+
+    def _on_training_end(self) -> None:
+        if self.eval_at_end and self.last_eval_timesteps != self.num_timesteps:
+            self.evaluate()
+
+    def evaluate(self) -> MetaEvalResult:
+        """Run one meta-evaluation now, log and save it; returns its result."""
+        result = evaluate_tasks(
+            self.model,
+            self.eval_env,
+            self.tasks,
+            n_episodes=self.n_eval_episodes,
+            few_shot=self.few_shot,
+            seed=self.seed,
+            recovery_window=self.recovery_window,
+            recovery_fraction=self.recovery_fraction,
+            latent_points=self.latent_points,
+            latent_skip=self.latent_skip,
+        )
+        self.last_result = result
+        self.last_eval_timesteps = self.num_timesteps
+        self.n_evaluations += 1
+        row = self._row(result)
+        self._log(row)
+        if self.log_path is not None:
+            self._append_csv(row, result)
+            self._save_latents(result)
+        if result.mean > self.best_mean_return:
+            self.best_mean_return = result.mean
+            if self.save_best and self.log_path is not None:
+                self.model.save(os.path.join(self.log_path, "best_model"))
+        if self.verbose >= 1:
+            extra = "" if math.isnan(row["dpmm_k"]) else f", K={int(row['dpmm_k'])}, ARI={row['dpmm_ari']:.2f}"
+            print(
+                f"Meta-eval at {self.num_timesteps} steps: zero-shot return {result.mean:.2f} "
+                f"+/- {np.std(result.returns):.2f} over {len(self.tasks)} test tasks{extra}"
+            )
+        return result
+
+    def _row(self, result: MetaEvalResult) -> dict[str, float]:
+        row: dict[str, float] = {
+            "timesteps": self.num_timesteps,
+            "time_s": time.time() - self._start_time,
+            "return_mean": result.mean,
+            "return_std": float(np.std(result.returns)),
+            "return_min": float(np.min(result.returns)),
+            "return_max": float(np.max(result.returns)),
+        }
+        for name, value in result.per_base_task().items():
+            row[f"return/{name}"] = value
+        row["few_shot_return_mean"] = math.nan if result.few_shot_returns is None else float(np.mean(result.few_shot_returns))
+        row["ns_switches"] = len(result.switch_returns)
+        row["ns_segment_return_mean"] = float(np.mean(result.switch_returns)) if result.switch_returns else math.nan
+        recovered = [s for s in result.switch_recovery if not math.isnan(s)]
+        row["ns_steps_to_recover_mean"] = float(np.mean(recovered)) if recovered else math.nan
+        k = dpmm_n_components(self.model)
+        row["dpmm_k"] = math.nan if k is None else float(k)
+        row["dpmm_ari"] = row["dpmm_nmi"] = math.nan
+        if result.latent_clusters is not None and result.latent_base_task_ids is not None:
+            row["dpmm_ari"], row["dpmm_nmi"] = _clustering_scores(result.latent_base_task_ids, result.latent_clusters)
+        return row
+
+    def _log(self, row: dict[str, float]) -> None:
+        self.logger.record("eval/zero_shot_return", row["return_mean"])
+        self.logger.record("eval/zero_shot_return_std", row["return_std"])
+        for name in self.base_tasks:
+            self.logger.record(f"eval/base_task/{name}", row[f"return/{name}"])
+        for key, tb_key in (
+            ("few_shot_return_mean", "eval/few_shot_return"),
+            ("ns_segment_return_mean", "eval/ns/segment_return"),
+            ("ns_steps_to_recover_mean", "eval/ns/steps_to_recover"),
+            ("dpmm_k", "eval/dpmm/n_components"),
+            ("dpmm_ari", "eval/dpmm/ari"),
+            ("dpmm_nmi", "eval/dpmm/nmi"),
+        ):
+            if not math.isnan(row[key]):
+                self.logger.record(tb_key, row[key])
+        self.logger.record("time/total_timesteps", self.num_timesteps, exclude="tensorboard")
+        self.logger.dump(self.num_timesteps)
+
+    def _append_csv(self, row: dict[str, float], result: MetaEvalResult) -> None:
+        assert self.log_path is not None
+        path = os.path.join(self.log_path, "eval.csv")
+        new = not os.path.exists(path) or os.path.getsize(path) == 0
+        with open(path, "a", newline="") as file:
+            writer = csv.writer(file)
+            if new:
+                writer.writerow(self.columns)
+            writer.writerow([_fmt(row[c]) for c in self.columns])
+        path = os.path.join(self.log_path, "eval_tasks.csv")
+        new = not os.path.exists(path) or os.path.getsize(path) == 0
+        with open(path, "a", newline="") as file:
+            writer = csv.writer(file)
+            if new:
+                writer.writerow(["timesteps", "task_index", "base_task", "base_task_id", "target", "return", "few_shot_return"])
+            for i, task in enumerate(result.tasks):
+                few = math.nan if result.few_shot_returns is None else result.few_shot_returns[i]
+                target = " ".join(f"{t:g}" for t in task.target)
+                writer.writerow(
+                    [self.num_timesteps, i, task.base_task, task.base_task_id, target, _fmt(result.returns[i]), _fmt(few)]
+                )
+
+    def _save_latents(self, result: MetaEvalResult) -> None:
+        if result.latents is None or self.log_path is None:
+            return
+        folder = os.path.join(self.log_path, "latents")
+        os.makedirs(folder, exist_ok=True)
+        clusters = result.latent_clusters if result.latent_clusters is not None else np.full(len(result.latents), -1)
+        np.savez_compressed(
+            os.path.join(folder, f"latents_{self.num_timesteps}.npz"),
+            latents=result.latents,
+            base_task_ids=result.latent_base_task_ids,
+            clusters=clusters,
+            base_tasks=np.array(self.base_tasks),
+        )
+
+
+def _fmt(value: float) -> str:
+    if isinstance(value, (int, np.integer)):
+        return str(int(value))
+    return "nan" if math.isnan(value) else f"{value:.6g}"

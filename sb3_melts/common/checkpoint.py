@@ -1,0 +1,291 @@
+"""
+Checkpoints that let a run be killed at any moment and resumed: model (with every optimizer), replay buffer,
+the DPMM prior's state, the random number generators and the counters, written atomically.
+
+Layout inside a run directory::
+
+    checkpoints/
+        latest                  # name of the newest complete checkpoint (replaced atomically)
+        ckpt_<timesteps>/
+            model.zip           # SB3 save: policy, all optimizers (SAC's and the task-inference ones)
+            replay_buffer.pkl
+            prior.pkl           # the DPMM / Gaussian prior's state_dict (when the model has one)
+            state.pkl           # RNG states, counters, callback states, anything the caller adds
+            meta.json           # format tag, algo, env, timesteps (readable without unpickling)
+
+A checkpoint is first written to a temporary folder and renamed into place; only then is ``latest`` replaced
+(``os.replace`` is atomic on POSIX), so a kill at any point leaves the previous checkpoint intact.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pickle
+import random
+import shutil
+import time
+from typing import Any
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.vec_env import VecEnv
+
+FORMAT = "sb3-melts-checkpoint/1"
+CHECKPOINT_DIR = "checkpoints"
+LATEST = "latest"
+
+
+def get_prior(model: Any) -> Any:
+    """The task prior of a SACMelts model (the object with ``state_dict``), or None."""
+    for owner in (model, getattr(model, "policy", None)):
+        for name in ("prior", "task_prior"):
+            prior = getattr(owner, name, None)
+            if prior is not None and hasattr(prior, "state_dict") and not isinstance(prior, th.nn.Module):
+                return prior
+    return None
+
+
+def rng_state(model: BaseAlgorithm) -> dict[str, Any]:
+    """Every generator a training run draws from: python, numpy, torch (and CUDA), the envs' and the action space's."""
+    state: dict[str, Any] = {
+        "python": random.getstate(),
+        "numpy": np.random.get_state(),
+        "torch": th.get_rng_state(),
+        "cuda": th.cuda.get_rng_state_all() if th.cuda.is_available() else None,
+        "action_space": model.action_space.np_random.bit_generator.state if model.action_space is not None else None,
+        "envs": None,
+    }
+    env = model.get_env()
+    if env is not None:
+        try:
+            state["envs"] = [g.bit_generator.state for g in env.get_attr("np_random")]
+        except (AttributeError, TypeError):
+            state["envs"] = None
+    return state
+
+
+def set_rng_state(model: BaseAlgorithm, state: dict[str, Any]) -> None:
+    """Restore what :func:`rng_state` saved (after ``load``, which reseeds everything with the run's seed)."""
+    random.setstate(state["python"])
+    np.random.set_state(state["numpy"])
+    th.set_rng_state(state["torch"])
+    if state.get("cuda") is not None and th.cuda.is_available():
+        th.cuda.set_rng_state_all(state["cuda"])
+    if state.get("action_space") is not None and model.action_space is not None:
+        model.action_space.np_random.bit_generator.state = state["action_space"]
+    env = model.get_env()
+    if env is not None and state.get("envs") is not None:
+        generators = env.get_attr("np_random")
+        if len(generators) == len(state["envs"]):
+            for i, (gen, saved) in enumerate(zip(generators, state["envs"], strict=True)):
+                gen.bit_generator.state = saved
+                env.set_attr("np_random", gen, indices=[i])
+        # load() called env.seed(seed); that seed would be used at the next reset and undo the restore
+        if hasattr(env, "_reset_seeds"):
+            env._reset_seeds()
+
+
+def _truncate_last_transitions(model: BaseAlgorithm) -> None:
+    """
+    Mark the newest transition of every env in the buffer as a time-limit truncation.
+
+    The env cannot be restored mid-episode, so a resumed run starts a fresh episode; the interrupted one must
+    end in the buffer (``dones`` + ``timeouts``: SB3 then still bootstraps from its last next observation).
+    """
+    buffer = getattr(model, "replay_buffer", None)
+    if buffer is None or (buffer.pos == 0 and not buffer.full):
+        return
+    last = (buffer.pos - 1) % buffer.buffer_size
+    if hasattr(buffer, "mark_truncated"):  # a buffer that keeps its own episode bookkeeping
+        buffer.mark_truncated()
+        return
+    buffer.dones[last] = 1.0
+    if hasattr(buffer, "timeouts"):
+        buffer.timeouts[last] = 1.0
+
+
+def save_checkpoint(
+    model: BaseAlgorithm,
+    run_dir: str,
+    meta: dict[str, Any] | None = None,
+    extra: dict[str, Any] | None = None,
+    keep: int = 2,
+) -> str:
+    """
+    Write a checkpoint of ``model`` into ``<run_dir>/checkpoints/`` atomically.
+
+    :param model: the model being trained
+    :param run_dir: the run directory
+    :param meta: JSON-able facts about the run (algo, env) stored in ``meta.json``
+    :param extra: picklable state of the caller (callback states, ...) stored in ``state.pkl``
+    :param keep: number of complete checkpoints to keep (>= 1)
+    :return: the checkpoint's folder
+    """
+    if keep < 1:
+        raise ValueError(f"keep must be >= 1, got {keep}")
+    root = os.path.join(run_dir, CHECKPOINT_DIR)
+    os.makedirs(root, exist_ok=True)
+    name = f"ckpt_{model.num_timesteps}"
+    tmp = os.path.join(root, f".tmp_{name}_{os.getpid()}")
+    shutil.rmtree(tmp, ignore_errors=True)
+    os.makedirs(tmp)
+    model.save(os.path.join(tmp, "model.zip"))
+    if getattr(model, "replay_buffer", None) is not None:
+        model.save_replay_buffer(os.path.join(tmp, "replay_buffer.pkl"))
+    prior = get_prior(model)
+    if prior is not None:
+        with open(os.path.join(tmp, "prior.pkl"), "wb") as file:
+            pickle.dump(prior.state_dict(), file)
+    state = {
+        "num_timesteps": model.num_timesteps,
+        "episode_num": model._episode_num,
+        "n_updates": getattr(model, "_n_updates", None),
+        "rng": rng_state(model),
+        "extra": extra or {},
+        "time": time.time(),
+    }
+    with open(os.path.join(tmp, "state.pkl"), "wb") as file:
+        pickle.dump(state, file)
+    with open(os.path.join(tmp, "meta.json"), "w") as file:
+        json.dump({"format": FORMAT, "num_timesteps": model.num_timesteps, **(meta or {})}, file, indent=2)
+    for path in os.listdir(tmp):  # flush data before the rename makes the checkpoint visible
+        with open(os.path.join(tmp, path), "rb") as file:
+            os.fsync(file.fileno())
+    final = os.path.join(root, name)
+    if os.path.exists(final):
+        shutil.rmtree(final)
+    os.rename(tmp, final)
+    pointer = os.path.join(root, f".{LATEST}.tmp")
+    with open(pointer, "w") as file:
+        file.write(name + "\n")
+        file.flush()
+        os.fsync(file.fileno())
+    os.replace(pointer, os.path.join(root, LATEST))
+    # prune: oldest complete checkpoints beyond `keep`, and temporary folders of killed writers
+    complete = sorted(
+        (d for d in os.listdir(root) if d.startswith("ckpt_") and d != name), key=lambda d: int(d.split("_")[1])
+    )
+    for old in complete[: max(len(complete) - (keep - 1), 0)]:
+        shutil.rmtree(os.path.join(root, old), ignore_errors=True)
+    for stale in (d for d in os.listdir(root) if d.startswith(".tmp_")):
+        shutil.rmtree(os.path.join(root, stale), ignore_errors=True)
+    return final
+
+
+def latest_checkpoint(run_dir: str) -> str | None:
+    """
+    :param run_dir: a run directory
+    :return: the newest complete checkpoint folder, or None when the run has none
+    """
+    pointer = os.path.join(run_dir, CHECKPOINT_DIR, LATEST)
+    if not os.path.isfile(pointer):
+        return None
+    with open(pointer) as file:
+        name = file.read().strip()
+    path = os.path.join(run_dir, CHECKPOINT_DIR, name)
+    return path if os.path.isfile(os.path.join(path, "meta.json")) else None
+
+
+def read_meta(checkpoint: str) -> dict[str, Any]:
+    """:return: the checkpoint's ``meta.json`` (raises ValueError for a foreign folder)."""
+    try:
+        with open(os.path.join(checkpoint, "meta.json")) as file:
+            meta = json.load(file)
+    except (OSError, json.JSONDecodeError) as err:
+        raise ValueError(f"{checkpoint!r} is not a readable sb3-melts checkpoint: {err}") from None
+    if meta.get("format") != FORMAT:
+        raise ValueError(f"{checkpoint!r} has format {meta.get('format')!r}, expected {FORMAT!r}")
+    return meta
+
+
+def load_checkpoint(
+    checkpoint: str, algo_class: type[BaseAlgorithm], env: VecEnv, device: str = "auto", **load_kwargs: Any
+) -> tuple[BaseAlgorithm, dict[str, Any]]:
+    """
+    Rebuild a model from a checkpoint so that ``learn(..., reset_num_timesteps=False)`` continues it.
+
+    :param checkpoint: the checkpoint folder (see :func:`latest_checkpoint`)
+    :param algo_class: the model's class (``SAC``, ``SACMelts``)
+    :param env: a fresh training env built as for the original run
+    :param device: torch device
+    :param load_kwargs: passed to ``algo_class.load``
+    :return: the model and the caller's ``extra`` state
+    """
+    read_meta(checkpoint)
+    model = algo_class.load(os.path.join(checkpoint, "model.zip"), env=env, device=device, **load_kwargs)
+    buffer_path = os.path.join(checkpoint, "replay_buffer.pkl")
+    if os.path.exists(buffer_path):
+        model.load_replay_buffer(buffer_path)
+    prior, prior_path = get_prior(model), os.path.join(checkpoint, "prior.pkl")
+    if prior is not None and os.path.exists(prior_path):
+        with open(prior_path, "rb") as file:
+            prior.load_state_dict(pickle.load(file))
+    with open(os.path.join(checkpoint, "state.pkl"), "rb") as file:
+        state = pickle.load(file)
+    model.num_timesteps = int(state["num_timesteps"])
+    model._episode_num = int(state["episode_num"])
+    if state.get("n_updates") is not None:
+        model._n_updates = int(state["n_updates"])
+    set_rng_state(model, state["rng"])
+    _truncate_last_transitions(model)
+    # the interrupted episode cannot be continued: learn() resets the envs when _last_obs is None
+    model._last_obs = None  # type: ignore[assignment]
+    return model, state["extra"]
+
+
+class CheckpointCallback(BaseCallback):
+    """
+    Save a full checkpoint (:func:`save_checkpoint`) every ``save_freq`` environment steps.
+
+    The checkpoint is written at the end of a collection round (``_on_rollout_end``), when the newest
+    transitions are already in the replay buffer and the counters agree with it; the gradient steps of that
+    round are the only work a resumed run does differently (it starts with the next collection round).
+
+    :param save_freq: save every this many environment steps (over all envs)
+    :param run_dir: the run directory
+    :param meta: JSON-able facts stored in ``meta.json``
+    :param extra_state: called at each save; returns picklable state to store (e.g. the eval callback's)
+    :param keep: complete checkpoints to keep
+    :param verbose: 1 prints a line per checkpoint
+    """
+
+    def __init__(
+        self,
+        save_freq: int,
+        run_dir: str,
+        meta: dict[str, Any] | None = None,
+        extra_state: Any = None,
+        keep: int = 2,
+        verbose: int = 0,
+    ) -> None:
+        super().__init__(verbose=verbose)
+        if save_freq < 1:
+            raise ValueError(f"save_freq must be >= 1, got {save_freq}")
+        self.save_freq = save_freq
+        self.run_dir = run_dir
+        self.meta = meta or {}
+        self.extra_state = extra_state
+        self.keep = keep
+        self._next_save = save_freq
+
+    def _init_callback(self) -> None:
+        self._next_save = (self.model.num_timesteps // self.save_freq + 1) * self.save_freq
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_rollout_end(self) -> None:
+        if self.num_timesteps >= self._next_save:
+            self._next_save = (self.num_timesteps // self.save_freq + 1) * self.save_freq
+            self.save()
+
+    def save(self) -> str:
+        """Write a checkpoint now."""
+        extra = self.extra_state() if callable(self.extra_state) else {}
+        path = save_checkpoint(self.model, self.run_dir, meta=self.meta, extra=extra, keep=self.keep)
+        if self.verbose >= 1:
+            print(f"Checkpoint at {self.num_timesteps} steps: {path}")
+        return path
