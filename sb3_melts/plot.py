@@ -1,0 +1,337 @@
+"""
+Plots of ``train.py`` runs, aggregated over seeds::
+
+    python -m sb3_melts.plot logs/                      # every run below logs/
+    python -m sb3_melts.plot logs/melts_dpmm logs/sac -o figures
+
+Writes PNG files (one set per env):
+
+- ``learning_curves_<env>.png``: zero-shot test return against env steps (log x-axis, as the paper's Fig. 14),
+  the mean over seeds with a 95 % Student-t interval;
+- ``base_task_returns_<env>.png``: the last evaluation's return per base task, mean and 95 % interval over seeds;
+- ``n_components_<env>.png``: the DPMM's number of clusters K over training (DPMM runs only);
+- ``dpmm_scores_<env>.png``: ARI and NMI of the DPMM clusters against the true base tasks over training;
+- ``ns_recovery_<env>.png``: steps to recover after a task switch over training (non-stationary envs);
+- ``latent_tsne_<algo>_<env>_<n>.png``: t-SNE of the last evaluation's latents, coloured by the true base task
+  and by the DPMM cluster (the paper's Fig. 15), one per run that has latents.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import glob
+import math
+import os
+from dataclasses import dataclass
+import numpy as np
+import yaml
+
+
+@dataclass
+class Run:
+    """One run directory and what it recorded."""
+
+    path: str
+    algo: str
+    env: str
+    seed: int
+    columns: dict[str, np.ndarray]
+
+    @property
+    def label(self) -> str:
+        return f"{self.algo}_{self.env}_{os.path.basename(self.path.rstrip(os.sep)).rpartition('_')[2]}"
+
+
+def _read_csv(path: str) -> dict[str, np.ndarray]:
+    with open(path, newline="") as file:
+        rows = list(csv.reader(file))
+    if len(rows) < 2:
+        return {}
+    header, body = rows[0], [r for r in rows[1:] if r]
+    out = {}
+    for j, name in enumerate(header):
+        values = []
+        for row in body:
+            try:
+                values.append(float(row[j]))
+            except (ValueError, IndexError):
+                values.append(math.nan)
+        out[name] = np.asarray(values)
+    return out
+
+
+def find_runs(paths: list[str]) -> list[Run]:
+    """
+    :param paths: run directories or folders above them
+    :return: every run (a folder with ``eval.csv``) found at or below the paths
+    """
+    found: list[str] = []
+    for path in paths:
+        if not os.path.exists(path):
+            raise FileNotFoundError(f"{path!r} does not exist")
+        if os.path.isfile(os.path.join(path, "eval.csv")):
+            found.append(path)
+        else:
+            found.extend(sorted(os.path.dirname(p) for p in glob.glob(os.path.join(path, "**", "eval.csv"), recursive=True)))
+    runs = []
+    for path in dict.fromkeys(os.path.normpath(p) for p in found):
+        columns = _read_csv(os.path.join(path, "eval.csv"))
+        if not columns:
+            continue
+        configs = glob.glob(os.path.join(path, "*", "config.yml"))
+        if configs:
+            with open(configs[0]) as file:
+                conf = yaml.safe_load(file) or {}
+            algo, env, seed = conf.get("algo", "?"), conf.get("env", "?"), int(conf.get("seed", 0))
+        else:  # logs/<algo>/<env>_<n>
+            algo = os.path.basename(os.path.dirname(path))
+            env, seed = os.path.basename(path).rpartition("_")[0], 0
+        runs.append(Run(path=path, algo=algo, env=env, seed=seed, columns=columns))
+    return runs
+
+
+def mean_interval(values: np.ndarray, axis: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """
+    Mean and a 95 % Student-t interval over ``axis`` (NaNs ignored; no interval from a single value).
+
+    :return: (mean, low, high)
+    """
+    from scipy import stats
+
+    values = np.asarray(values, dtype=np.float64)
+    n = np.sum(~np.isnan(values), axis=axis)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = np.nanmean(values, axis=axis) if values.size else np.array([])
+        std = np.nanstd(values, axis=axis, ddof=1) if values.shape[axis] > 1 else np.zeros_like(mean)
+        half = np.where(n > 1, stats.t.ppf(0.975, np.maximum(n - 1, 1)) * std / np.sqrt(np.maximum(n, 1)), 0.0)
+    return mean, mean - half, mean + half
+
+
+def _aligned(runs: list[Run], column: str) -> tuple[np.ndarray, np.ndarray]:
+    """(timesteps, values (n_runs, n_steps)) on the union of the runs' evaluation steps (NaN where missing)."""
+    steps = np.unique(np.concatenate([r.columns["timesteps"] for r in runs]))
+    table = np.full((len(runs), len(steps)), np.nan)
+    for i, run in enumerate(runs):
+        if column not in run.columns:
+            continue
+        index = np.searchsorted(steps, run.columns["timesteps"])
+        table[i, index] = run.columns[column]
+    return steps, table
+
+
+def _groups(runs: list[Run]) -> dict[str, dict[str, list[Run]]]:
+    out: dict[str, dict[str, list[Run]]] = {}
+    for run in runs:
+        out.setdefault(run.env, {}).setdefault(run.algo, []).append(run)
+    return out
+
+
+def _curve_figure(env: str, by_algo: dict[str, list[Run]], column: str, ylabel: str, title: str, path: str) -> str | None:
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    drawn = False
+    for algo, runs in sorted(by_algo.items()):
+        steps, table = _aligned(runs, column)
+        keep = ~np.all(np.isnan(table), axis=0) & (steps > 0)
+        if not np.any(keep):
+            continue
+        mean, low, high = mean_interval(table[:, keep])
+        ax.plot(steps[keep], mean, marker="o", markersize=3, label=f"{algo} ({len(runs)} seed{'s' * (len(runs) > 1)})")
+        ax.fill_between(steps[keep], low, high, alpha=0.25)
+        drawn = True
+    if not drawn:
+        plt.close(fig)
+        return None
+    ax.set_xscale("log")
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def plot_learning_curves(runs: list[Run], out: str) -> list[str]:
+    """Learning curves, K, ARI/NMI and recovery over training, one file per env and quantity."""
+    written = []
+    for env, by_algo in _groups(runs).items():
+        specs = [
+            ("return_mean", "zero-shot test return", f"{env}: zero-shot return (mean, 95% CI over seeds)", "learning_curves"),
+            ("dpmm_k", "number of DPMM clusters K", f"{env}: DPMM clusters over training", "n_components"),
+            ("ns_steps_to_recover_mean", "steps to recover after a switch", f"{env}: adaptation after task switches", "ns_recovery"),
+        ]
+        for column, ylabel, title, stem in specs:
+            path = _curve_figure(env, by_algo, column, ylabel, title, os.path.join(out, f"{stem}_{env}.png"))
+            if path:
+                written.append(path)
+        path = _scores_figure(env, by_algo, os.path.join(out, f"dpmm_scores_{env}.png"))
+        if path:
+            written.append(path)
+    return written
+
+
+def _scores_figure(env: str, by_algo: dict[str, list[Run]], path: str) -> str | None:
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+    drawn = False
+    for ax, column, name in zip(axes, ("dpmm_ari", "dpmm_nmi"), ("ARI", "NMI"), strict=True):
+        for algo, runs in sorted(by_algo.items()):
+            steps, table = _aligned(runs, column)
+            keep = ~np.all(np.isnan(table), axis=0) & (steps > 0)
+            if not np.any(keep):
+                continue
+            mean, low, high = mean_interval(table[:, keep])
+            ax.plot(steps[keep], mean, marker="o", markersize=3, label=algo)
+            ax.fill_between(steps[keep], low, high, alpha=0.25)
+            drawn = True
+        ax.set_xscale("log")
+        ax.set_xlabel("environment steps")
+        ax.set_ylabel(f"{name} (clusters vs base tasks)")
+        ax.grid(True, which="both", alpha=0.3)
+    if not drawn:
+        plt.close(fig)
+        return None
+    axes[0].legend()
+    fig.suptitle(f"{env}: DPMM clusters against the true base tasks")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def plot_base_task_returns(runs: list[Run], out: str) -> list[str]:
+    """Grouped bars: the last evaluation's return per base task, mean and 95 % interval over seeds."""
+    import matplotlib.pyplot as plt
+
+    written = []
+    for env, by_algo in _groups(runs).items():
+        base_tasks = sorted(
+            {c.split("/", 1)[1] for r in runs if r.env == env for c in r.columns if c.startswith("return/")},
+            key=lambda name: next(
+                (list(r.columns).index(f"return/{name}") for r in runs if f"return/{name}" in r.columns), 0
+            ),
+        )
+        if not base_tasks:
+            continue
+        algos = sorted(by_algo)
+        width = 0.8 / len(algos)
+        fig, ax = plt.subplots(figsize=(max(6.4, 1.1 * len(base_tasks) * max(1, len(algos) / 2)), 4.2))
+        x = np.arange(len(base_tasks))
+        for k, algo in enumerate(algos):
+            finals = np.array(
+                [[r.columns.get(f"return/{b}", np.array([np.nan]))[-1] for b in base_tasks] for r in by_algo[algo]]
+            )
+            mean, low, high = mean_interval(finals)
+            ax.bar(x + (k - (len(algos) - 1) / 2) * width, mean, width, yerr=[mean - low, high - mean], capsize=3, label=algo)
+        ax.set_xticks(x, base_tasks, rotation=30, ha="right")
+        ax.set_ylabel("zero-shot test return (last evaluation)")
+        ax.set_title(f"{env}: return per base task (mean, 95% CI over seeds)")
+        ax.grid(True, axis="y", alpha=0.3)
+        ax.legend()
+        fig.tight_layout()
+        path = os.path.join(out, f"base_task_returns_{env}.png")
+        fig.savefig(path, dpi=120)
+        plt.close(fig)
+        written.append(path)
+    return written
+
+
+def latest_latents(run: Run) -> str | None:
+    """The latents file of the run's last evaluation, or None."""
+    files = glob.glob(os.path.join(run.path, "latents", "latents_*.npz"))
+    if not files:
+        return None
+    return max(files, key=lambda p: int(os.path.basename(p)[len("latents_") : -len(".npz")]))
+
+
+def plot_latent_tsne(runs: list[Run], out: str, seed: int = 0) -> list[str]:
+    """t-SNE of each run's last latents, coloured by true base task and by DPMM cluster."""
+    import matplotlib.pyplot as plt
+    from sklearn.manifold import TSNE
+
+    written = []
+    for run in runs:
+        path = latest_latents(run)
+        if path is None:
+            continue
+        data = np.load(path, allow_pickle=False)
+        latents, ids, clusters = data["latents"], data["base_task_ids"], data["clusters"]
+        names = [str(n) for n in data["base_tasks"]]
+        if len(latents) < 5:
+            continue
+        if latents.shape[1] > 2:
+            perplexity = float(min(30.0, (len(latents) - 1) / 3.0))
+            embedded = TSNE(n_components=2, init="pca", perplexity=perplexity, random_state=seed).fit_transform(latents)
+        else:
+            embedded = np.pad(latents, ((0, 0), (0, 2 - latents.shape[1])))
+        has_clusters = bool(np.any(clusters >= 0))
+        fig, axes = plt.subplots(1, 1 + has_clusters, figsize=(5.5 * (1 + has_clusters), 4.8), squeeze=False)
+        ax = axes[0, 0]
+        for i in np.unique(ids):
+            pick = ids == i
+            ax.scatter(embedded[pick, 0], embedded[pick, 1], s=6, label=names[i] if 0 <= i < len(names) else str(i))
+        ax.set_title("coloured by true base task")
+        ax.legend(markerscale=3, fontsize=7)
+        if has_clusters:
+            ax = axes[0, 1]
+            for c in np.unique(clusters):
+                pick = clusters == c
+                ax.scatter(embedded[pick, 0], embedded[pick, 1], s=6, label=f"cluster {c}")
+            ax.set_title(f"coloured by DPMM cluster (K = {len(np.unique(clusters))} used)")
+            ax.legend(markerscale=3, fontsize=7)
+        step = os.path.basename(path)[len("latents_") : -len(".npz")]
+        fig.suptitle(f"{run.algo} on {run.env}, seed {run.seed}: latent t-SNE at {step} steps")
+        fig.tight_layout()
+        target = os.path.join(out, f"latent_tsne_{run.label}.png")
+        fig.savefig(target, dpi=120)
+        plt.close(fig)
+        written.append(target)
+    return written
+
+
+def make_plots(paths: list[str], out: str | None = None, tsne: bool = True) -> list[str]:
+    """
+    All plots for the runs found at or below ``paths``.
+
+    :param paths: run directories or folders above them
+    :param out: output folder (default ``<first path>/plots``)
+    :param tsne: also draw the latent t-SNE per run (slowest part)
+    :return: the PNG paths written
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    runs = find_runs(paths)
+    if not runs:
+        raise ValueError(f"No train.py runs (folders with eval.csv) found under {paths}")
+    out = out or os.path.join(paths[0], "plots")
+    os.makedirs(out, exist_ok=True)
+    written = plot_learning_curves(runs, out) + plot_base_task_returns(runs, out)
+    if tsne:
+        written += plot_latent_tsne(runs, out)
+    return written
+
+
+def main(argv: list[str] | None = None) -> list[str]:
+    parser = argparse.ArgumentParser(prog="python -m sb3_melts.plot", description=__doc__.split("::")[0].strip())
+    parser.add_argument("logdirs", nargs="+", help="run directories or folders above them (e.g. logs/)")
+    parser.add_argument("-o", "--out", default=None, help="output folder [<first LOGDIR>/plots]")
+    parser.add_argument("--no-tsne", action="store_true", help="skip the latent t-SNE plots")
+    args = parser.parse_args(argv)
+    try:
+        written = make_plots(args.logdirs, args.out, tsne=not args.no_tsne)
+    except (ValueError, FileNotFoundError) as err:
+        parser.error(str(err))
+    for path in written:
+        print(path)
+    return written
+
+
+if __name__ == "__main__":
+    main()
