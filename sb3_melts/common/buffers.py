@@ -1,0 +1,432 @@
+"""Replay buffer for MELTS: one copy of each transition, context windows rebuilt by index at sample time."""
+
+from __future__ import annotations
+
+from typing import Any, Literal, NamedTuple
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.buffers import BaseBuffer, ReplayBuffer
+from stable_baselines3.common.vec_env import VecNormalize
+
+from sb3_melts.common.wrappers import ContextLayout
+
+RECENCY_MODES = ("linear", "paper", "uniform")
+RECONSTRUCTIONS = ("episode", "window")
+
+
+class MeltsReplayBufferSamples(NamedTuple):
+    """
+    A SAC batch: SB3's ``ReplayBufferSamples`` fields (plain observations, without the window) plus the context.
+
+    ``contexts`` holds ``context_size + 1`` rows ``(s, a, r, s')`` per sample: the transitions ``p - n_w ... p``. The
+    first ``n_w`` rows are the window of ``s_p``; the last ``n_w`` rows are the window of ``s_{p+1}``.
+    """
+
+    observations: th.Tensor  # (B, obs_dim)
+    actions: th.Tensor  # (B, action_dim)
+    next_observations: th.Tensor  # (B, obs_dim)
+    dones: th.Tensor  # (B, 1)
+    rewards: th.Tensor  # (B, 1)
+    discounts: th.Tensor | None
+    contexts: th.Tensor  # (B, n_w + 1, row_dim)
+    context_masks: th.Tensor  # (B, n_w + 1)
+    task_ids: th.Tensor  # (B,) true base-task id, -1 if unknown (diagnostics only)
+
+
+class TaskInferenceSamples(NamedTuple):
+    """
+    A task-inference batch: the window of each sampled point and the transitions its latent must reconstruct.
+    """
+
+    contexts: th.Tensor  # (B, n_w, row_dim)
+    context_masks: th.Tensor  # (B, n_w)
+    observations: th.Tensor  # (B, L, obs_dim) decoder inputs s
+    actions: th.Tensor  # (B, L, action_dim) decoder inputs a
+    next_observations: th.Tensor  # (B, L, obs_dim) targets s'
+    rewards: th.Tensor  # (B, L) targets r
+    target_masks: th.Tensor  # (B, L) which target rows are real
+    task_ids: th.Tensor  # (B,) true base-task id, -1 if unknown (diagnostics only)
+
+
+class MeltsReplayBuffer(ReplayBuffer):
+    """
+    Ring buffer storing each transition once: plain ``s, a, r, s'``, ``done``, ``timeout``, the step index inside
+    its episode and, optionally, the true base-task id (read from ``info["base_task_id"]``; diagnostics only, never
+    used for training).
+
+    Observations arrive as :class:`~sb3_melts.common.wrappers.ContextObservation` vectors; only their plain part
+    ``s_t`` is kept. Windows are rebuilt at sample time by index: row ``p - j`` belongs to the window of ``p`` if it
+    is in the same episode (``j <= step[p]``) and has not been overwritten (it is not older than the oldest slot).
+    With ``n_envs > 1`` each env has its own column. Timeouts are handled as SB3 does (``done * (1 - timeout)``).
+
+    SAC batches (:meth:`sample`) are uniform. Task-inference batches (:meth:`sample_task_inference`) are drawn
+    without replacement with recency weights:
+
+    - ``"linear"`` (the reference code): weight falls linearly with age from ``recency_weights[0]`` (newest, 0.9)
+      to ``recency_weights[1]`` (oldest, 0.1), a fixed 9:1 ratio;
+    - ``"paper"``: eq. (31) of the paper, ``w_i = 2 i / (T (T + 1))`` for the i-th oldest of T points (ratio T:1);
+    - ``"uniform"``.
+
+    :param buffer_size: capacity in transitions (split over envs, as in SB3)
+    :param observation_space: the wrapped (ContextObservation) observation space
+    :param action_space: the action space
+    :param device: PyTorch device of the returned tensors
+    :param n_envs: number of parallel envs
+    :param optimize_memory_usage: not supported (must be False)
+    :param handle_timeout_termination: treat ``info["TimeLimit.truncated"]`` as a timeout (bootstrap), as SB3
+    :param context_size: number of transitions n_w in a window
+    :param recency: ``"linear"``, ``"paper"`` or ``"uniform"`` weights for task-inference batches
+    :param recency_weights: (newest, oldest) weights for ``recency="linear"``
+    :param store_task_ids: keep ``info["base_task_id"]`` per transition (2 bytes) for diagnostics
+    :param seed: seed of the buffer's own random generator (``SACMelts`` sets it from its seed)
+    """
+
+    observations: np.ndarray
+    next_observations: np.ndarray
+    actions: np.ndarray
+    rewards: np.ndarray
+    dones: np.ndarray
+    timeouts: np.ndarray
+    episode_steps: np.ndarray
+    task_ids: np.ndarray
+
+    def __init__(
+        self,
+        buffer_size: int,
+        observation_space: spaces.Box,
+        action_space: spaces.Box,
+        device: th.device | str = "auto",
+        n_envs: int = 1,
+        optimize_memory_usage: bool = False,
+        handle_timeout_termination: bool = True,
+        context_size: int = 16,
+        recency: Literal["linear", "paper", "uniform"] = "linear",
+        recency_weights: tuple[float, float] = (0.9, 0.1),
+        store_task_ids: bool = True,
+        seed: int | None = None,
+    ) -> None:
+        if optimize_memory_usage:
+            raise ValueError(
+                "MeltsReplayBuffer does not support optimize_memory_usage=True: it already stores each transition once "
+                "and rebuilds windows by index"
+            )
+        if not isinstance(observation_space, spaces.Box) or not isinstance(action_space, spaces.Box):
+            raise TypeError(f"MeltsReplayBuffer needs Box spaces, got {observation_space} and {action_space}")
+        if recency not in RECENCY_MODES:
+            raise ValueError(f"recency must be one of {RECENCY_MODES}, got {recency!r}")
+        newest, oldest = (float(w) for w in recency_weights)
+        if not (newest > 0 and oldest > 0):
+            raise ValueError(f"recency_weights must be two positive numbers (newest, oldest), got {recency_weights}")
+        # BaseBuffer only: ReplayBuffer.__init__ would allocate arrays of the wrapped (window-sized) observation
+        BaseBuffer.__init__(self, buffer_size, observation_space, action_space, device, n_envs=n_envs)
+        self.layout = ContextLayout.from_flat_dim(int(observation_space.shape[0]), self.action_dim, int(context_size))
+        self.context_size = int(context_size)
+        self.obs_shape = (self.layout.obs_dim,)
+        self.buffer_size = max(buffer_size // n_envs, 1)
+        self.optimize_memory_usage = False
+        self.handle_timeout_termination = handle_timeout_termination
+        self.recency = recency
+        self.recency_weights = (newest, oldest)
+        self.store_task_ids = store_task_ids
+
+        shape = (self.buffer_size, self.n_envs)
+        self.observations = np.zeros((*shape, self.layout.obs_dim), dtype=np.float32)
+        self.next_observations = np.zeros((*shape, self.layout.obs_dim), dtype=np.float32)
+        self.actions = np.zeros((*shape, self.action_dim), dtype=np.float32)
+        self.rewards = np.zeros(shape, dtype=np.float32)
+        self.dones = np.zeros(shape, dtype=bool)
+        self.timeouts = np.zeros(shape, dtype=bool)
+        # index of each transition inside its episode: start of episode = p - episode_steps[p]
+        self.episode_steps = np.zeros(shape, dtype=np.int32)
+        self.task_ids = np.full(shape if store_task_ids else (0, self.n_envs), -1, dtype=np.int16)
+        self._next_episode_step = np.zeros(self.n_envs, dtype=np.int32)
+        self.max_episode_length = 0  # longest episode seen (in transitions), bounds episode reconstruction
+        self.rng = np.random.default_rng(seed)
+
+    # ------------------------------------------------------------------ storage
+    def seed(self, seed: int | None) -> None:
+        """
+        Re-seed the buffer's random generator.
+
+        :param seed: the seed
+        """
+        self.rng = np.random.default_rng(seed)
+
+    def start_new_episodes(self) -> None:
+        """Declare that every env has just been reset (e.g. by ``learn(reset_num_timesteps=True)``)."""
+        self._next_episode_step[:] = 0
+
+    def add(
+        self,
+        obs: np.ndarray,
+        next_obs: np.ndarray,
+        action: np.ndarray,
+        reward: np.ndarray,
+        done: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
+        o = self.layout.obs_dim
+        obs = np.asarray(obs).reshape(self.n_envs, -1)
+        next_obs = np.asarray(next_obs).reshape(self.n_envs, -1)
+        self.observations[self.pos] = obs[:, :o]
+        self.next_observations[self.pos] = next_obs[:, :o]
+        self.actions[self.pos] = np.asarray(action).reshape(self.n_envs, self.action_dim)
+        self.rewards[self.pos] = np.asarray(reward).reshape(self.n_envs)
+        done = np.asarray(done, dtype=bool).reshape(self.n_envs)
+        self.dones[self.pos] = done
+        if self.handle_timeout_termination:
+            self.timeouts[self.pos] = [bool(info.get("TimeLimit.truncated", False)) for info in infos]
+        if self.store_task_ids:
+            self.task_ids[self.pos] = [int(info.get("base_task_id", -1)) for info in infos]
+        steps = self._next_episode_step
+        self.episode_steps[self.pos] = steps
+        self.max_episode_length = max(self.max_episode_length, int(steps.max()) + 1)
+        self._next_episode_step = np.where(done, 0, steps + 1).astype(np.int32)
+
+        self.pos += 1
+        if self.pos == self.buffer_size:
+            self.full = True
+            self.pos = 0
+
+    # ------------------------------------------------------------------ indexing
+    def _ages(self, rows: np.ndarray) -> np.ndarray:
+        """Age of a slot: 0 for the newest row, size() - 1 for the oldest."""
+        return (self.pos - 1 - rows) % self.buffer_size
+
+    def _gather(self, rows: np.ndarray, env_inds: np.ndarray, valid: np.ndarray) -> np.ndarray:
+        """
+        Rows ``(s, a, r, s')`` at ``rows`` (B, T) of the env columns ``env_inds`` (B,), zero where not ``valid``.
+        """
+        o, a = self.layout.obs_dim, self.action_dim
+        rows = rows % self.buffer_size
+        envs = env_inds[:, None]
+        out = np.empty((*rows.shape, self.layout.row_dim), dtype=np.float32)
+        out[..., :o] = self.observations[rows, envs]
+        out[..., o : o + a] = self.actions[rows, envs]
+        out[..., o + a] = self.rewards[rows, envs]
+        out[..., o + a + 1 :] = self.next_observations[rows, envs]
+        out *= valid[..., None]
+        return out
+
+    def window_indices(self, batch_inds: np.ndarray, env_inds: np.ndarray, n_rows: int) -> tuple[np.ndarray, np.ndarray]:
+        """
+        The ``n_rows`` slots ending at ``batch_inds`` (inclusive) and whether each belongs to the same episode.
+
+        Row ``p - j`` (``j = n_rows - 1 ... 0``) is valid if ``j <= step[p]`` (same episode) and ``age(p) + j`` is
+        smaller than the number of stored rows (not overwritten at the ring seam).
+
+        :param batch_inds: (B,) slots p
+        :param env_inds: (B,) env columns
+        :param n_rows: number of slots (``context_size`` for the window of s_p, ``context_size + 1`` to include p)
+        :return: slots (B, n_rows), oldest first, and the validity mask (B, n_rows)
+        """
+        back = np.arange(n_rows - 1, -1, -1)  # j for each column, oldest first
+        rows = batch_inds[:, None] - back
+        steps = self.episode_steps[batch_inds, env_inds]
+        ages = self._ages(batch_inds)
+        valid = (back <= steps[:, None]) & (ages[:, None] + back < self.size())
+        return rows % self.buffer_size, valid
+
+    def _context(self, batch_inds: np.ndarray, env_inds: np.ndarray, n_rows: int) -> tuple[np.ndarray, np.ndarray]:
+        rows, valid = self.window_indices(batch_inds, env_inds, n_rows)
+        return self._gather(rows, env_inds, valid), valid
+
+    def _window_of(self, batch_inds: np.ndarray, env_inds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The window of s_p: the ``context_size`` transitions before p (p excluded)."""
+        contexts, valid = self._context(batch_inds, env_inds, self.context_size + 1)
+        return contexts[:, :-1], valid[:, :-1]
+
+    # ------------------------------------------------------------------ SAC batches
+    def sample(self, batch_size: int, env: VecNormalize | None = None) -> MeltsReplayBufferSamples:
+        """
+        Uniform SAC batch (with replacement, as SB3), with the ``context_size + 1`` rows ``p - n_w ... p``.
+
+        :param batch_size: number of transitions
+        :param env: VecNormalize whose reward statistics normalise the SAC rewards (windows stay raw, as the
+            observation wrapper sees them)
+        :return: the samples
+        """
+        if self.size() == 0:
+            raise ValueError("Cannot sample from an empty MeltsReplayBuffer")
+        batch_inds = self.rng.integers(0, self.size(), size=batch_size)
+        env_inds = self.rng.integers(0, self.n_envs, size=batch_size)
+        return self._get_samples(batch_inds, env_inds, env)
+
+    def _get_samples(  # type: ignore[override]
+        self, batch_inds: np.ndarray, env_inds: np.ndarray | None = None, env: VecNormalize | None = None
+    ) -> MeltsReplayBufferSamples:
+        if env_inds is None:
+            env_inds = self.rng.integers(0, self.n_envs, size=len(batch_inds))
+        contexts, valid = self._context(batch_inds, env_inds, self.context_size + 1)
+        dones = self.dones[batch_inds, env_inds] & ~self.timeouts[batch_inds, env_inds]
+        rewards = self._normalize_reward(self.rewards[batch_inds, env_inds].reshape(-1, 1), env)
+        task_ids = self.task_ids[batch_inds, env_inds] if self.store_task_ids else np.full(len(batch_inds), -1)
+        return MeltsReplayBufferSamples(
+            observations=self.to_torch(self.observations[batch_inds, env_inds]),
+            actions=self.to_torch(self.actions[batch_inds, env_inds]),
+            next_observations=self.to_torch(self.next_observations[batch_inds, env_inds]),
+            dones=self.to_torch(dones.astype(np.float32).reshape(-1, 1)),
+            rewards=self.to_torch(np.asarray(rewards, dtype=np.float32)),
+            discounts=None,
+            contexts=self.to_torch(contexts),
+            context_masks=self.to_torch(valid.astype(np.float32)),
+            task_ids=self.to_torch(task_ids.astype(np.int64)),
+        )
+
+    # ------------------------------------------------------------------ task-inference batches
+    def recency_probabilities(self) -> np.ndarray:
+        """
+        :return: (size(),) probability of drawing a row of each age (index 0 = newest) in one task-inference draw
+            (the same for every env column)
+        """
+        weights = self._age_weights(np.arange(self.size()), self.size())
+        return weights / weights.sum()
+
+    def _linear_coefficients(self, n: int) -> tuple[float, float]:
+        """Weight of age k is ``c0 - c1 * k`` (k = 0 newest ... n - 1 oldest)."""
+        if self.recency == "uniform" or n == 1:
+            return 1.0, 0.0
+        if self.recency == "paper":
+            return float(n), 1.0  # w_i proportional to i, with i = n - k
+        newest, oldest = self.recency_weights
+        return newest, (newest - oldest) / (n - 1)
+
+    def _age_weights(self, ages: np.ndarray, n: int) -> np.ndarray:
+        c0, c1 = self._linear_coefficients(n)
+        return c0 - c1 * ages
+
+    def _sample_ages(self, count: int, n: int) -> np.ndarray:
+        """
+        Draw ``count`` ages in ``[0, n)`` with probability proportional to ``c0 - c1 * k``, in O(count).
+
+        Inverse CDF of the density ``f(x) = c0 - c1 (x - 1/2)`` on ``[0, n)``, whose integral over ``[k, k + 1)`` is
+        exactly the weight of age k; ``floor`` of the draw is then an exact discrete sample.
+        """
+        c0, c1 = self._linear_coefficients(n)
+        u = self.rng.random(count)
+        if c1 == 0.0:
+            return np.minimum((u * n).astype(np.int64), n - 1)
+        a = c0 + 0.5 * c1  # f(x) = a - c1 x
+        total = a * n - 0.5 * c1 * n * n
+        x = (a - np.sqrt(np.maximum(a * a - 2.0 * c1 * u * total, 0.0))) / c1
+        return np.minimum(x.astype(np.int64), n - 1)
+
+    def sample_recency_points(self, batch_size: int) -> tuple[np.ndarray, np.ndarray]:
+        """
+        Draw distinct points ``(slot, env)`` with the recency weights, without replacement (with replacement only
+        if the batch is larger than the buffer, as the reference).
+
+        Draws with replacement are made in rounds and repeats are dropped in draw order: that is exactly sequential
+        sampling without replacement, at O(batch) cost instead of O(buffer).
+
+        :param batch_size: number of points
+        :return: slots (B,) and env columns (B,)
+        """
+        n = self.size()
+        if n == 0:
+            raise ValueError("Cannot sample from an empty MeltsReplayBuffer")
+        n_points = n * self.n_envs
+        c0, c1 = self._linear_coefficients(n)
+        density_ok = c0 - c1 * (n - 0.5) >= 0.0  # the continuous density stays non-negative on [0, n)
+        if batch_size > n_points or not density_ok or 2 * batch_size > n_points:
+            probs = np.repeat(self._age_weights(np.arange(n), n), self.n_envs)
+            flat = self.rng.choice(n_points, size=batch_size, replace=batch_size > n_points, p=probs / probs.sum())
+        else:
+            chosen: list[np.ndarray] = []
+            seen = np.zeros(0, dtype=np.int64)
+            while len(seen) < batch_size:
+                need = batch_size - len(seen)
+                draws = self._sample_ages(need + need // 4 + 8, n) * self.n_envs + self.rng.integers(
+                    0, self.n_envs, size=need + need // 4 + 8
+                )
+                _, first = np.unique(draws, return_index=True)
+                draws = draws[np.sort(first)]
+                draws = draws[~np.isin(draws, seen)][:need]
+                chosen.append(draws)
+                seen = np.concatenate([seen, draws])
+            flat = np.concatenate(chosen)
+        ages, env_inds = np.divmod(flat, self.n_envs)
+        return (self.pos - 1 - ages) % self.buffer_size, env_inds
+
+    def sample_task_inference(
+        self,
+        batch_size: int,
+        reconstruction: Literal["episode", "window"] = "episode",
+        max_episode_steps: int | None = None,
+        env: VecNormalize | None = None,
+    ) -> TaskInferenceSamples:
+        """
+        A task-inference batch: recency-weighted points, their windows and the transitions to reconstruct.
+
+        :param batch_size: number of windows
+        :param reconstruction: ``"episode"`` (the reference): every stored transition of the point's episode is a
+            target, decoded from the window's one latent (stationary tasks); ``"window"``: the window's own
+            transitions and the point's transition ``p - n_w ... p`` (needed when the task switches inside an episode)
+        :param max_episode_steps: cap on the reconstructed episode length (default: the longest episode seen)
+        :param env: unused (windows and targets are raw, as the observation wrapper sees them)
+        :return: the samples
+        """
+        if reconstruction not in RECONSTRUCTIONS:
+            raise ValueError(f"reconstruction must be one of {RECONSTRUCTIONS}, got {reconstruction!r}")
+        batch_inds, env_inds = self.sample_recency_points(batch_size)
+        rows17, valid17 = self._context(batch_inds, env_inds, self.context_size + 1)
+        o, a = self.layout.obs_dim, self.action_dim
+        if reconstruction == "window":
+            targets, target_mask = rows17, valid17
+        else:
+            length = self.max_episode_length if max_episode_steps is None else min(max_episode_steps, self.max_episode_length)
+            targets, target_mask = self._episode_rows(batch_inds, env_inds, max(length, 1))
+        task_ids = self.task_ids[batch_inds, env_inds] if self.store_task_ids else np.full(len(batch_inds), -1)
+        to = self.to_torch
+        return TaskInferenceSamples(
+            contexts=to(rows17[:, :-1]),
+            context_masks=to(valid17[:, :-1].astype(np.float32)),
+            observations=to(targets[..., :o]),
+            actions=to(targets[..., o : o + a]),
+            next_observations=to(targets[..., o + a + 1 :]),
+            rewards=to(targets[..., o + a]),
+            target_masks=to(target_mask.astype(np.float32)),
+            task_ids=to(task_ids.astype(np.int64)),
+        )
+
+    def episode_indices(self, batch_inds: np.ndarray, env_inds: np.ndarray, length: int) -> tuple[np.ndarray, np.ndarray]:
+        """
+        The first ``length`` slots of the episode of each point, and which of them hold that episode.
+
+        Slot ``start + i`` holds it if it is stored, not newer than the newest row and ``step[start + i] == i``
+        (a later episode restarts the count at 0, so its steps are smaller).
+
+        :param batch_inds: (B,) slots p
+        :param env_inds: (B,) env columns
+        :param length: number of slots per episode
+        :return: slots (B, length) and the mask (B, length)
+        """
+        steps = self.episode_steps[batch_inds, env_inds].astype(np.int64)
+        start_age = self._ages(batch_inds) + steps  # may exceed size() if the start was overwritten
+        offsets = np.arange(length)
+        ages = start_age[:, None] - offsets  # age each slot would have if it still held the episode
+        rows = (batch_inds - steps)[:, None] + offsets
+        rows %= self.buffer_size
+        valid = (ages >= 0) & (ages < self.size())
+        valid &= self.episode_steps[rows, env_inds[:, None]] == offsets
+        return rows, valid
+
+    def _episode_rows(self, batch_inds: np.ndarray, env_inds: np.ndarray, length: int) -> tuple[np.ndarray, np.ndarray]:
+        rows, valid = self.episode_indices(batch_inds, env_inds, length)
+        return self._gather(rows, env_inds, valid), valid
+
+    def nbytes(self) -> int:
+        """Bytes held by the stored arrays."""
+        arrays = (
+            self.observations,
+            self.next_observations,
+            self.actions,
+            self.rewards,
+            self.dones,
+            self.timeouts,
+            self.episode_steps,
+            self.task_ids,
+        )
+        return int(sum(x.nbytes for x in arrays))

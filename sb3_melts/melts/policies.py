@@ -1,0 +1,196 @@
+"""MeltsPolicy: SB3's SAC actor and critics on ``[s, z]``, with the task-inference model that infers z."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any, Literal
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.type_aliases import Schedule
+from stable_baselines3.sac.policies import SACPolicy
+
+from sb3_melts.common.wrappers import ContextLayout
+from sb3_melts.task_inference.model import Posterior, TaskInferenceModel
+
+SAC_CONTEXTS = ("sample", "mean")
+NEXT_CONTEXTS = ("shifted", "exact", "same")
+
+
+class MeltsPolicy(SACPolicy):
+    """
+    SAC policy conditioned on an inferred task latent z.
+
+    The observation is a :class:`~sb3_melts.common.wrappers.ContextObservation` vector ``[s_t, window, mask]``.
+    The policy owns a :class:`~sb3_melts.task_inference.model.TaskInferenceModel` (GRU context encoder, Gaussian
+    task encoder, decoders) and builds SB3's stock ``Actor`` and ``ContinuousCritic`` on ``Box(obs_dim +
+    latent_dim)``: they consume ``[s, z]``, so SAC's losses, target networks and entropy tuning are unchanged.
+    ``predict`` needs only the observation: z is inferred from the window inside it.
+
+    :param observation_space: the wrapped observation space
+    :param action_space: action space (Box)
+    :param lr_schedule: learning-rate schedule of the actor and critics
+    :param net_arch: actor and critic hidden layers (SACMelts defaults to the reference's [300, 300, 300])
+    :param context_size: number of transitions n_w in the window
+    :param latent_dim: dimension of z
+    :param encoder_hidden_dim: GRU width (``None``: 5 * row_dim, the reference's 235 on Half-Cheetah)
+    :param state_decoder_arch: hidden sizes of the s' decoder (``None``: the reference's rule, [170, 170] there)
+    :param reward_decoder_arch: hidden sizes of the r decoder (``None``: [170, 170, 85] there)
+    :param task_inference_lr: Adam learning rate of the encoder and of the decoders (3e-4 in the reference)
+    :param sac_context: z given to the actor when acting stochastically and in SAC updates: ``"sample"`` (a
+        reparameterised sample, the reference) or ``"mean"``. Deterministic actions always use the mean, so that
+        they are reproducible (the reference samples z even then).
+    :param next_context: z for s' in the Bellman target: ``"shifted"`` (one GRU pass over the rows ``p - n_w ... p``
+        gives both latents), ``"exact"`` (the 16-row window of s', encoded with that of s in one batched call: twice
+        the work) or ``"same"`` (z of s, as the reference)
+    :param kwargs: the other keyword arguments of :class:`stable_baselines3.sac.policies.SACPolicy`
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Box,
+        action_space: spaces.Box,
+        lr_schedule: Schedule,
+        net_arch: list[int] | dict[str, list[int]] | None = None,
+        context_size: int = 16,
+        latent_dim: int = 8,
+        encoder_hidden_dim: int | None = None,
+        state_decoder_arch: Sequence[int] | None = None,
+        reward_decoder_arch: Sequence[int] | None = None,
+        task_inference_lr: float = 3e-4,
+        sac_context: Literal["sample", "mean"] = "sample",
+        next_context: Literal["shifted", "exact", "same"] = "shifted",
+        **kwargs: Any,
+    ) -> None:
+        if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 1:
+            raise TypeError(f"MeltsPolicy needs a flat Box (ContextObservation) observation space, got {observation_space}")
+        if sac_context not in SAC_CONTEXTS:
+            raise ValueError(f"sac_context must be one of {SAC_CONTEXTS}, got {sac_context!r}")
+        if next_context not in NEXT_CONTEXTS:
+            raise ValueError(f"next_context must be one of {NEXT_CONTEXTS}, got {next_context!r}")
+        if isinstance(latent_dim, bool) or not isinstance(latent_dim, (int, np.integer)) or latent_dim < 1:
+            raise ValueError(f"latent_dim must be an integer >= 1, got {latent_dim!r}")
+        if task_inference_lr <= 0:
+            raise ValueError(f"task_inference_lr must be positive, got {task_inference_lr}")
+        self.layout = ContextLayout.from_flat_dim(int(observation_space.shape[0]), int(action_space.shape[0]), int(context_size))
+        self.context_size = int(context_size)
+        self.latent_dim = int(latent_dim)
+        self.encoder_hidden_dim = encoder_hidden_dim
+        self.state_decoder_arch = None if state_decoder_arch is None else list(state_decoder_arch)
+        self.reward_decoder_arch = None if reward_decoder_arch is None else list(reward_decoder_arch)
+        self.task_inference_lr = float(task_inference_lr)
+        self.sac_context = sac_context
+        self.next_context = next_context
+        o = self.layout.obs_dim
+        # actor and critics see [s, z]: s keeps its bounds, z is unbounded
+        low = np.concatenate([observation_space.low[:o], np.full(self.latent_dim, -np.inf, np.float32)])
+        high = np.concatenate([observation_space.high[:o], np.full(self.latent_dim, np.inf, np.float32)])
+        self.latent_observation_space = spaces.Box(low, high, dtype=np.float32)
+        super().__init__(self.latent_observation_space, action_space, lr_schedule, net_arch=net_arch, **kwargs)
+        # predict() and obs_to_tensor() must check and reshape the observations users pass: the wrapped ones
+        self.observation_space = observation_space
+
+    def _build(self, lr_schedule: Schedule) -> None:
+        super()._build(lr_schedule)
+        self.task_inference = TaskInferenceModel(
+            self.layout.obs_dim,
+            self.layout.action_dim,
+            self.latent_dim,
+            hidden_dim=self.encoder_hidden_dim,
+            state_decoder_arch=self.state_decoder_arch,
+            reward_decoder_arch=self.reward_decoder_arch,
+        )
+        # two Adams as in the reference (one over GRU + posterior heads, one over the decoders)
+        self.encoder_optimizer = th.optim.Adam(self.task_inference.encoder_parameters(), lr=self.task_inference_lr)
+        self.decoder_optimizer = th.optim.Adam(self.task_inference.decoder_parameters(), lr=self.task_inference_lr)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(
+            observation_space=self.observation_space,
+            context_size=self.context_size,
+            latent_dim=self.latent_dim,
+            encoder_hidden_dim=self.encoder_hidden_dim,
+            state_decoder_arch=self.state_decoder_arch,
+            reward_decoder_arch=self.reward_decoder_arch,
+            task_inference_lr=self.task_inference_lr,
+            sac_context=self.sac_context,
+            next_context=self.next_context,
+        )
+        return data
+
+    # ------------------------------------------------------------------ observations and latents
+    def split_observation(self, observation: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """
+        :param observation: (B, flat_dim) ContextObservation vectors
+        :return: s (B, obs_dim), window (B, n_w, row_dim), mask (B, n_w)
+        """
+        layout = self.layout
+        obs = observation[:, : layout.obs_dim]
+        window = observation[:, layout.window_slice].reshape(-1, layout.context_size, layout.row_dim)
+        mask = observation[:, layout.mask_slice]
+        return obs, window, mask
+
+    def posterior(self, observation: th.Tensor) -> Posterior:
+        """
+        :param observation: (B, flat_dim) ContextObservation vectors
+        :return: q(z | window) of each
+        """
+        _, window, mask = self.split_observation(observation)
+        return self.task_inference.encode(window, mask)
+
+    def latent(self, posterior: Posterior, deterministic: bool = False) -> th.Tensor:
+        """
+        :param posterior: q(z | window)
+        :param deterministic: use the mean
+        :return: z as the actor and critics get it (a sample or the mean, see ``sac_context``)
+        """
+        if deterministic or self.sac_context == "mean":
+            return posterior.mu
+        return self.task_inference.sample(posterior)
+
+    def augment(self, observation: th.Tensor, deterministic: bool = False) -> th.Tensor:
+        """
+        :param observation: (B, flat_dim) ContextObservation vectors
+        :param deterministic: use the mean latent
+        :return: (B, obs_dim + latent_dim) ``[s, z]``
+        """
+        obs, window, mask = self.split_observation(observation)
+        z = self.latent(self.task_inference.encode(window, mask), deterministic)
+        return th.cat([obs, z], dim=1)
+
+    def sac_latents(self, contexts: th.Tensor, masks: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """
+        Latents of s and s' for a SAC batch, from one batched GRU call (no gradient into the encoder).
+
+        :param contexts: (B, n_w + 1, row_dim) rows ``p - n_w ... p``
+        :param masks: (B, n_w + 1)
+        :return: z (B, latent_dim) and z' (B, latent_dim)
+        """
+        model = self.task_inference
+        with th.no_grad():
+            if self.next_context == "shifted":
+                post, next_post = model.encode_pair(contexts, masks)
+            elif self.next_context == "exact":
+                n = contexts.shape[0]
+                both = model.encode(
+                    th.cat([contexts[:, :-1], contexts[:, 1:]], dim=0), th.cat([masks[:, :-1], masks[:, 1:]], dim=0)
+                )
+                post = Posterior(both.mu[:n], both.log_var[:n])
+                next_post = Posterior(both.mu[n:], both.log_var[n:])
+            else:
+                post = model.encode(contexts[:, :-1], masks[:, :-1])
+                z = self.latent(post)
+                return z, z
+            return self.latent(post), self.latent(next_post)
+
+    # ------------------------------------------------------------------ acting
+    def forward(self, obs: th.Tensor, deterministic: bool = False) -> th.Tensor:
+        return self._predict(obs, deterministic=deterministic)
+
+    def _predict(self, observation: th.Tensor, deterministic: bool = False) -> th.Tensor:  # type: ignore[override]
+        return self.actor(self.augment(observation, deterministic), deterministic)
+
+
+MlpPolicy = MeltsPolicy

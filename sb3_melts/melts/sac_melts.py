@@ -1,0 +1,623 @@
+"""SACMelts: MELTS (Algorithm 2 of the paper) on top of SB3's SAC."""
+
+from __future__ import annotations
+
+import io
+import json
+import pathlib
+import time
+import zipfile
+from collections import defaultdict, deque
+from typing import Any, ClassVar, Literal, NamedTuple, TypeVar
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from stable_baselines3 import SAC
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.env_util import is_wrapped
+from stable_baselines3.common.noise import ActionNoise
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.save_util import open_path
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.utils import polyak_update
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper
+from torch.nn import functional as F
+
+from sb3_melts.common.buffers import RECENCY_MODES, RECONSTRUCTIONS, MeltsReplayBuffer
+from sb3_melts.common.wrappers import ContextLayout, ContextObservation, check_context_compatible
+from sb3_melts.melts.policies import NEXT_CONTEXTS, SAC_CONTEXTS, MeltsPolicy
+from sb3_melts.task_inference.losses import task_inference_loss
+from sb3_melts.task_inference.priors import KL_ASSIGNMENTS, PRIOR_NAMES, GaussianPrior, make_prior
+
+SelfSACMelts = TypeVar("SelfSACMelts", bound="SACMelts")
+
+
+class InferredTask(NamedTuple):
+    """What :meth:`SACMelts.infer_task` returns."""
+
+    mean: np.ndarray  # (latent_dim,) or (n, latent_dim): the posterior mean of z
+    log_var: np.ndarray  # same shape: the posterior log-variance
+    cluster: np.ndarray | int | None  # DPMM cluster of the mean; None for prior="gauss" or before the first fit
+
+
+def _positive_int(name: str, value: Any, minimum: int = 1) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    return int(value)
+
+
+def _choice(name: str, value: Any, choices: tuple[str, ...]) -> str:
+    if value not in choices:
+        raise ValueError(f"{name} must be one of {choices}, got {value!r}")
+    return value
+
+
+def add_context(env: GymEnv | str | None, context_size: int) -> GymEnv | None:
+    """
+    Put a :class:`ContextObservation` under an env if it has none.
+
+    :param env: an env id, a ``gym.Env``, a ``DummyVecEnv`` of plain envs, or a VecEnv whose sub-envs already have
+        the wrapper
+    :param context_size: number of transitions in the window
+    :return: the env with the wrapper (VecEnvs other than a plain ``DummyVecEnv`` are returned as they are)
+    :raises TypeError: for unsupported spaces; ValueError for a VecEnv without the wrapper that cannot be re-wrapped
+        or a wrapper with another ``context_size``
+    """
+    if env is None:
+        return None
+    if isinstance(env, str):
+        try:
+            env = gym.make(env, render_mode="rgb_array")
+        except TypeError:
+            env = gym.make(env)
+    if isinstance(env, VecEnv):
+        wrapped = env.env_is_wrapped(ContextObservation)
+        if all(wrapped):
+            sizes = set(env.get_attr("context_size"))
+            if sizes != {context_size}:
+                raise ValueError(f"The env's ContextObservation has context_size {sorted(sizes)}, the model {context_size}")
+            return env
+        check_context_compatible(env.observation_space, env.action_space)
+        if type(env) is DummyVecEnv and not any(wrapped):
+            envs = [ContextObservation(e, context_size) for e in env.envs]
+            return DummyVecEnv([lambda e=e: e for e in envs])  # type: ignore[misc]
+        raise ValueError(
+            "SACMelts needs the task-inference context in the observation of every sub-env, and cannot add it to this "
+            f"{type(env).__name__} ({'a VecEnvWrapper such as VecNormalize' if isinstance(env, VecEnvWrapper) else 'its envs live elsewhere'}). "
+            "Build it with the wrapper inside, e.g. make_vec_env(env_id, n_envs, wrapper_class=ContextObservation, "
+            f"wrapper_kwargs=dict(context_size={context_size})), then wrap VecNormalize around that."
+        )
+    if not isinstance(env, gym.Env):
+        raise TypeError(f"env must be an env id, a gymnasium.Env or a VecEnv, got {type(env).__name__}")
+    if is_wrapped(env, ContextObservation):
+        size = env.get_wrapper_attr("context_size")
+        if size != context_size:
+            raise ValueError(f"The env's ContextObservation has context_size {size}, the model {context_size}")
+        return env
+    return ContextObservation(env, context_size)
+
+
+class SACMelts(SAC):
+    """
+    MELTS: context-based meta-RL with task inference (a GRU-VAE over recent transitions) and SAC on ``[s, z]``.
+
+    Paper: "Context-Based Meta-Reinforcement Learning With Bayesian Nonparametric Models" (MELTS), Algorithm 2.
+    Every ``train()`` call does, in order: task-inference steps (recency-weighted windows, reconstruction of
+    ``(s', r)`` from ``(s, a, z)``, KL to the prior), a DPMM refit when one is due (``prior="dpmm"``), then SB3's
+    SAC gradient steps with ``z`` (detached) from the window of each sampled state.
+
+    The env is wrapped by :class:`~sb3_melts.common.wrappers.ContextObservation`, so the observation carries the
+    last ``context_size`` transitions and ``predict(obs)``, ``evaluate_policy`` and ``EvalCallback`` infer the task
+    with nothing else. The replay buffer (:class:`~sb3_melts.common.buffers.MeltsReplayBuffer`) keeps one copy of
+    each transition and rebuilds the windows.
+
+    The defaults are the reference code's c8 settings, with its ratios per env step: for every 16,000 env steps,
+    2,048 SAC steps (batch 256) and 128 task-inference steps (batch 4,096); ``sb3_melts.melts.presets`` has the
+    full ``REFERENCE`` configuration and a ``CPU_SIZED`` one.
+
+    :param policy: ``"MlpPolicy"`` or a :class:`MeltsPolicy` subclass
+    :param env: an env id, a ``gym.Env``, or a VecEnv (a ``DummyVecEnv`` of plain envs is re-wrapped; other VecEnvs
+        must already have ``ContextObservation`` on every sub-env)
+    :param learning_rate: Adam learning rate of the actor and critics
+    :param buffer_size: replay buffer capacity (the reference: 10^7)
+    :param learning_starts: env steps of uniform random actions before training
+    :param batch_size: SAC batch size
+    :param tau: Polyak coefficient
+    :param gamma: discount factor
+    :param train_freq: collect this many steps (per env) between ``train()`` calls
+    :param gradient_steps: SAC gradient steps per ``train()`` call (-1: as many as env steps collected)
+    :param action_noise: action noise, as in SAC
+    :param replay_buffer_class: ``None`` (MeltsReplayBuffer) or a subclass of it
+    :param replay_buffer_kwargs: extra keyword arguments of the buffer
+    :param optimize_memory_usage: not supported (the buffer already stores each transition once)
+    :param ent_coef: entropy coefficient (the reference: fixed 0.2; ``"auto"`` learns it as in SAC)
+    :param target_update_interval: as in SAC
+    :param target_entropy: as in SAC
+    :param use_sde: as in SAC
+    :param sde_sample_freq: as in SAC
+    :param use_sde_at_warmup: as in SAC
+    :param stats_window_size: as in SAC
+    :param tensorboard_log: tensorboard folder; the task-inference keys are ``train/recon_state``,
+        ``train/recon_reward``, ``train/kl``, ``train/task_inference_loss``, ``train/z_mean_abs``, ``train/z_std``,
+        ``train/n_clusters`` and the cluster weights
+    :param policy_kwargs: extra keyword arguments of the policy (e.g. ``net_arch``)
+    :param verbose: verbosity
+    :param seed: seed of every random draw (torch, numpy, the buffer's generator, the DPMM)
+    :param device: ``"auto"`` (CUDA when present), ``"cpu"``, ...
+    :param context_size: number of transitions n_w in the window (the reference: 16)
+    :param latent_dim: dimension of z (the reference: 8)
+    :param prior: ``"gauss"`` (N(0, I), MELTS-Gauss) or ``"dpmm"`` (Dirichlet process mixture, MELTS-DPMM)
+    :param kl_assignment: with ``prior="dpmm"``: ``"soft"`` (eq. 29) or ``"hard"`` (eq. 28)
+    :param dpmm_kwargs: keyword arguments of :class:`sb3_melts.dpmm.DPMM` (its defaults are MELTS's)
+    :param prior_fit_start: first DPMM fit once this many env steps are done (the reference: epoch 100, 1.6 M steps)
+    :param prior_fit_interval: env steps between DPMM refits (the reference: once per 16,000-step epoch)
+    :param prior_fit_n_latents: fit on the latent samples of the latest task-inference steps, up to this many
+        (the reference: the 4,096 of the last step)
+    :param task_inference_batch_size: windows per task-inference step (the reference: 4,096)
+    :param task_inference_ratio: task-inference steps per SAC gradient step; fractions accumulate over calls
+        (the reference: 128 / 2,048 = 1/16)
+    :param task_inference_lr: Adam learning rate of the encoder and decoders
+    :param reconstruction: ``"episode"`` (the reference: every transition of the window's episode, from one z) or
+        ``"window"`` (the window's transitions and the current one: use it when tasks switch inside episodes)
+    :param max_reconstruction_steps: cap on the episode length reconstructed (default: the longest episode seen)
+    :param state_loss_weight: weight of the next-state MSE (per dim) in the loss (the reference: 1/3)
+    :param reward_loss_weight: weight of the reward MSE (the reference: 1/3)
+    :param kl_weight: beta of the KL term (the reference: 5e-4)
+    :param recency: task-inference sampling weights: ``"linear"`` (the reference, newest 0.9 to oldest 0.1),
+        ``"paper"`` (eq. 31) or ``"uniform"``
+    :param sac_context: ``"sample"`` (the reference) or ``"mean"``: z given to SAC and to the stochastic actor
+    :param next_context: z of s' in the Bellman target: ``"shifted"``, ``"exact"`` or ``"same"`` (the reference; see
+        :class:`MeltsPolicy`)
+    :param encoder_hidden_dim: GRU width (``None``: 5 * row_dim, the reference's 235 on Half-Cheetah)
+    :param _init_setup_model: build the networks now (``load`` passes False)
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MeltsPolicy}
+    policy: MeltsPolicy
+    replay_buffer: MeltsReplayBuffer
+
+    def __init__(
+        self,
+        policy: str | type[MeltsPolicy],
+        env: GymEnv | str | None,
+        learning_rate: float | Schedule = 3e-4,
+        buffer_size: int = 1_000_000,
+        learning_starts: int = 1000,
+        batch_size: int = 256,
+        tau: float = 0.005,
+        gamma: float = 0.99,
+        train_freq: int | tuple[int, str] = (1000, "step"),
+        gradient_steps: int = 128,
+        action_noise: ActionNoise | None = None,
+        replay_buffer_class: type[ReplayBuffer] | None = None,
+        replay_buffer_kwargs: dict[str, Any] | None = None,
+        optimize_memory_usage: bool = False,
+        ent_coef: str | float = 0.2,
+        target_update_interval: int = 1,
+        target_entropy: str | float = "auto",
+        use_sde: bool = False,
+        sde_sample_freq: int = -1,
+        use_sde_at_warmup: bool = False,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        context_size: int = 16,
+        latent_dim: int = 8,
+        prior: Literal["gauss", "dpmm"] = "gauss",
+        kl_assignment: Literal["soft", "hard"] = "soft",
+        dpmm_kwargs: dict[str, Any] | None = None,
+        prior_fit_start: int = 1_600_000,
+        prior_fit_interval: int = 16_000,
+        prior_fit_n_latents: int = 4096,
+        task_inference_batch_size: int = 4096,
+        task_inference_ratio: float = 1.0 / 16.0,
+        task_inference_lr: float = 3e-4,
+        reconstruction: Literal["episode", "window"] = "episode",
+        max_reconstruction_steps: int | None = None,
+        state_loss_weight: float = 1.0 / 3.0,
+        reward_loss_weight: float = 1.0 / 3.0,
+        kl_weight: float = 5e-4,
+        recency: Literal["linear", "paper", "uniform"] = "linear",
+        sac_context: Literal["sample", "mean"] = "sample",
+        next_context: Literal["shifted", "exact", "same"] = "shifted",
+        encoder_hidden_dim: int | None = None,
+        _init_setup_model: bool = True,
+    ) -> None:
+        self.context_size = _positive_int("context_size", context_size)
+        self.latent_dim = _positive_int("latent_dim", latent_dim)
+        self.prior_name = _choice("prior", prior, PRIOR_NAMES)
+        self.kl_assignment = _choice("kl_assignment", kl_assignment, KL_ASSIGNMENTS)
+        if dpmm_kwargs and prior != "dpmm":
+            raise ValueError("dpmm_kwargs were given but prior='gauss' has no DPMM; use prior='dpmm'")
+        self.dpmm_kwargs = dict(dpmm_kwargs or {})
+        self.prior_fit_start = _positive_int("prior_fit_start", prior_fit_start, minimum=0)
+        self.prior_fit_interval = _positive_int("prior_fit_interval", prior_fit_interval)
+        self.prior_fit_n_latents = _positive_int("prior_fit_n_latents", prior_fit_n_latents, minimum=2)
+        self.task_inference_batch_size = _positive_int("task_inference_batch_size", task_inference_batch_size)
+        if not task_inference_ratio >= 0:
+            raise ValueError(f"task_inference_ratio must be >= 0, got {task_inference_ratio}")
+        self.task_inference_ratio = float(task_inference_ratio)
+        self.reconstruction = _choice("reconstruction", reconstruction, RECONSTRUCTIONS)
+        if max_reconstruction_steps is not None:
+            max_reconstruction_steps = _positive_int("max_reconstruction_steps", max_reconstruction_steps)
+        self.max_reconstruction_steps = max_reconstruction_steps
+        for name, weight in (("state_loss_weight", state_loss_weight), ("reward_loss_weight", reward_loss_weight), ("kl_weight", kl_weight)):
+            if not weight >= 0:
+                raise ValueError(f"{name} must be >= 0, got {weight}")
+        self.state_loss_weight = float(state_loss_weight)
+        self.reward_loss_weight = float(reward_loss_weight)
+        self.kl_weight = float(kl_weight)
+        self.recency = _choice("recency", recency, RECENCY_MODES)
+        _choice("sac_context", sac_context, SAC_CONTEXTS)
+        _choice("next_context", next_context, NEXT_CONTEXTS)
+        if optimize_memory_usage:
+            raise ValueError("SACMelts does not support optimize_memory_usage=True: MeltsReplayBuffer already stores each transition once")
+        if replay_buffer_class is None:
+            replay_buffer_class = MeltsReplayBuffer
+        elif not (isinstance(replay_buffer_class, type) and issubclass(replay_buffer_class, MeltsReplayBuffer)):
+            raise ValueError(f"replay_buffer_class must be MeltsReplayBuffer or a subclass, got {replay_buffer_class}")
+
+        policy_kwargs = dict(policy_kwargs or {})
+        melts_policy_kwargs = dict(
+            context_size=self.context_size,
+            latent_dim=self.latent_dim,
+            encoder_hidden_dim=encoder_hidden_dim,
+            task_inference_lr=task_inference_lr,
+            sac_context=sac_context,
+            next_context=next_context,
+        )
+        for key, value in melts_policy_kwargs.items():
+            if key in policy_kwargs and policy_kwargs[key] != value:
+                raise ValueError(f"Pass {key} to SACMelts directly, not in policy_kwargs")
+            policy_kwargs[key] = value
+        policy_kwargs.setdefault("net_arch", [300, 300, 300])
+
+        replay_buffer_kwargs = dict(replay_buffer_kwargs or {})
+        replay_buffer_kwargs.update(context_size=self.context_size, recency=self.recency)
+
+        # persistent non-torch state lives here, not in _setup_model (load() re-runs _setup_model after restoring it)
+        self._prior_state: dict[str, Any] | None = None
+        self._task_inference_credit = 0.0
+        self._last_prior_fit: int | None = None
+        self._n_task_inference_steps = 0
+
+        if _init_setup_model:  # load() passes an env it has already wrapped, and restores context_size afterwards
+            env = add_context(env, self.context_size)
+        super().__init__(
+            policy=policy,
+            env=env,  # type: ignore[arg-type]
+            learning_rate=learning_rate,
+            buffer_size=buffer_size,
+            learning_starts=learning_starts,
+            batch_size=batch_size,
+            tau=tau,
+            gamma=gamma,
+            train_freq=train_freq,
+            gradient_steps=gradient_steps,
+            action_noise=action_noise,
+            replay_buffer_class=replay_buffer_class,
+            replay_buffer_kwargs=replay_buffer_kwargs,
+            optimize_memory_usage=False,
+            ent_coef=ent_coef,
+            target_update_interval=target_update_interval,
+            target_entropy=target_entropy,
+            use_sde=use_sde,
+            sde_sample_freq=sde_sample_freq,
+            use_sde_at_warmup=use_sde_at_warmup,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            policy_kwargs=policy_kwargs,
+            verbose=verbose,
+            seed=seed,
+            device=device,
+            _init_setup_model=False,
+        )
+        if _init_setup_model:
+            self._setup_model()
+
+    # ------------------------------------------------------------------ setup
+    @staticmethod
+    def _wrap_env(env: GymEnv, verbose: int = 0, monitor_wrapper: bool = True) -> VecEnv:
+        if isinstance(env, VecEnv):
+            if not all(env.env_is_wrapped(ContextObservation)):
+                raise ValueError(
+                    "Every sub-env of the VecEnv needs a ContextObservation wrapper: build it with "
+                    "make_vec_env(env_id, n_envs, wrapper_class=ContextObservation, wrapper_kwargs=dict(context_size=...))"
+                )
+        elif not is_wrapped(env, ContextObservation):
+            raise ValueError("The env needs a ContextObservation wrapper (SACMelts adds it to ids and gym.Envs itself)")
+        return SAC._wrap_env(env, verbose, monitor_wrapper)
+
+    def _setup_model(self) -> None:
+        super()._setup_model()
+        if self.observation_space is not None and self.action_space is not None:
+            ContextLayout.from_flat_dim(int(self.observation_space.shape[0]), int(self.action_space.shape[0]), self.context_size)
+        self._check_vec_normalize()
+        self.replay_buffer.seed(self.seed)
+        self.task_inference = self.policy.task_inference
+        self.prior: GaussianPrior = make_prior(
+            self.prior_name, self.latent_dim, kl_assignment=self.kl_assignment, dpmm_kwargs=self.dpmm_kwargs, seed=self.seed
+        )
+        if self._prior_state is not None:
+            self.prior.load_state_dict(self._prior_state)
+        self._latent_pool: deque[np.ndarray] = deque()
+        self.timings: defaultdict[str, float] = defaultdict(float)
+
+    def _check_vec_normalize(self) -> None:
+        venv = self._vec_normalize_env
+        if venv is not None and venv.norm_obs:
+            raise ValueError(
+                "SACMelts does not support VecNormalize(norm_obs=True): it would normalise each window slot and the mask "
+                "separately from the windows the replay buffer rebuilds. Use VecNormalize(venv, norm_obs=False, "
+                "norm_reward=True) (rewards inside the window stay raw, as in the reference)."
+            )
+
+    def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
+        super().set_env(add_context(env, self.context_size), force_reset=force_reset)  # type: ignore[arg-type]
+        self._check_vec_normalize()
+
+    @classmethod
+    def load(  # type: ignore[override]
+        cls: type[SelfSACMelts],
+        path: str | pathlib.Path | io.BufferedIOBase,
+        env: GymEnv | str | None = None,
+        device: th.device | str = "auto",
+        custom_objects: dict[str, Any] | None = None,
+        print_system_info: bool = False,
+        force_reset: bool = True,
+        **kwargs: Any,
+    ) -> SelfSACMelts:
+        if env is not None:
+            env = add_context(env, _saved_context_size(path))
+        return super().load(
+            path,
+            env=env,
+            device=device,
+            custom_objects=custom_objects,
+            print_system_info=print_system_info,
+            force_reset=force_reset,
+            **kwargs,
+        )
+
+    def _setup_learn(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        reset_num_timesteps: bool = True,
+        tb_log_name: str = "run",
+        progress_bar: bool = False,
+    ) -> tuple[int, Any]:
+        env_will_reset = reset_num_timesteps or self._last_obs is None
+        result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+        if env_will_reset:
+            # the envs were just reset: the buffer must not continue the previous episodes' windows
+            self.replay_buffer.start_new_episodes()
+        return result
+
+    def learn(
+        self: SelfSACMelts,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 4,
+        tb_log_name: str = "SACMelts",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfSACMelts:
+        return super().learn(
+            total_timesteps=total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )
+
+    # ------------------------------------------------------------------ training
+    def train(self, gradient_steps: int, batch_size: int = 256) -> None:
+        self.policy.set_training_mode(True)
+        self._task_inference_credit += gradient_steps * self.task_inference_ratio
+        n_task_inference = int(self._task_inference_credit)
+        self._task_inference_credit -= n_task_inference
+        if n_task_inference > 0:
+            start = time.perf_counter()
+            self.train_task_inference(n_task_inference)
+            self.timings["task_inference"] += time.perf_counter() - start
+        self._maybe_fit_prior()
+        start = time.perf_counter()
+        self.train_sac(gradient_steps, batch_size)
+        self.timings["sac"] += time.perf_counter() - start
+
+    def train_task_inference(self, n_steps: int) -> None:
+        """
+        Task-inference steps: encode recency-weighted windows, decode their targets from z, step both Adams.
+
+        :param n_steps: number of gradient steps
+        """
+        model = self.task_inference
+        stats: defaultdict[str, list[float]] = defaultdict(list)
+        for _ in range(n_steps):
+            data = self.replay_buffer.sample_task_inference(
+                self.task_inference_batch_size, reconstruction=self.reconstruction, max_episode_steps=self.max_reconstruction_steps
+            )
+            posterior = model.encode(data.contexts, data.context_masks)
+            z = model.sample(posterior)
+            next_obs_pred, reward_pred = model.decode(data.observations, data.actions, z)
+            kl = self.prior.kl(posterior.mu, posterior.log_var, z=z.detach())
+            terms = task_inference_loss(
+                next_obs_pred,
+                data.next_observations,
+                reward_pred,
+                data.rewards,
+                data.target_masks,
+                kl,
+                state_weight=self.state_loss_weight,
+                reward_weight=self.reward_loss_weight,
+                kl_weight=self.kl_weight,
+            )
+            self.policy.encoder_optimizer.zero_grad()
+            self.policy.decoder_optimizer.zero_grad()
+            terms.loss.backward()
+            self.policy.encoder_optimizer.step()
+            self.policy.decoder_optimizer.step()
+
+            stats["task_inference_loss"].append(terms.loss.item())
+            stats["recon_state"].append(terms.recon_state.item())
+            stats["recon_reward"].append(terms.recon_reward.item())
+            stats["kl"].append(terms.kl.item())
+            stats["z_mean_abs"].append(posterior.mu.detach().abs().mean().item())
+            stats["z_std"].append(th.exp(0.5 * posterior.log_var.detach()).mean().item())
+            self._remember_latents(z.detach())
+        self._n_task_inference_steps += n_steps
+        for key, values in stats.items():
+            self.logger.record(f"train/{key}", float(np.mean(values)))
+        self.logger.record("train/task_inference_steps", self._n_task_inference_steps, exclude="tensorboard")
+
+    def _remember_latents(self, z: th.Tensor) -> None:
+        if self.prior_name != "dpmm":
+            return
+        self._latent_pool.append(z.cpu().numpy().astype(np.float64))
+        # keep the newest prior_fit_n_latents samples
+        while sum(len(x) for x in self._latent_pool) - len(self._latent_pool[0]) >= self.prior_fit_n_latents:
+            self._latent_pool.popleft()
+
+    def _maybe_fit_prior(self) -> None:
+        if self.prior_name != "dpmm" or not self._latent_pool or self.num_timesteps < self.prior_fit_start:
+            return
+        if self._last_prior_fit is not None and self.num_timesteps - self._last_prior_fit < self.prior_fit_interval:
+            return
+        latents = np.concatenate(list(self._latent_pool))[-self.prior_fit_n_latents :]
+        start = time.perf_counter()
+        self.prior.fit(latents)
+        self.timings["prior_fit"] += time.perf_counter() - start
+        self._last_prior_fit = self.num_timesteps
+        weights = np.sort(np.asarray(self.prior.weights, dtype=np.float64))[::-1]  # type: ignore[attr-defined]
+        self.logger.record("train/n_clusters", self.prior.n_components)
+        self.logger.record("train/cluster_weight_max", float(weights[0]))
+        self.logger.record("train/cluster_weight_min", float(weights[-1]))
+        self.logger.record("train/cluster_weights", np.array2string(weights, precision=3), exclude=("tensorboard", "csv"))
+
+    def train_sac(self, gradient_steps: int, batch_size: int) -> None:
+        """
+        SB3's SAC update on ``[s, z]`` and ``[s', z']``, z from the sampled windows (no gradient into the encoder).
+
+        :param gradient_steps: number of gradient steps
+        :param batch_size: batch size
+        """
+        optimizers = [self.actor.optimizer, self.critic.optimizer]
+        if self.ent_coef_optimizer is not None:
+            optimizers += [self.ent_coef_optimizer]
+        self._update_learning_rate(optimizers)
+
+        ent_coef_losses, ent_coefs, actor_losses, critic_losses = [], [], [], []
+        context_time = 0.0
+        for gradient_step in range(gradient_steps):
+            data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
+            start = time.perf_counter()
+            z, next_z = self.policy.sac_latents(data.contexts, data.context_masks)
+            context_time += time.perf_counter() - start
+            observations = th.cat([data.observations, z], dim=1)
+            next_observations = th.cat([data.next_observations, next_z], dim=1)
+
+            if self.use_sde:
+                self.actor.reset_noise()
+            actions_pi, log_prob = self.actor.action_log_prob(observations)
+            log_prob = log_prob.reshape(-1, 1)
+
+            ent_coef_loss = None
+            if self.ent_coef_optimizer is not None and self.log_ent_coef is not None:
+                ent_coef = th.exp(self.log_ent_coef.detach())
+                ent_coef_loss = -(self.log_ent_coef * (log_prob + self.target_entropy).detach()).mean()
+                ent_coef_losses.append(ent_coef_loss.item())
+                self.ent_coef_optimizer.zero_grad()
+                ent_coef_loss.backward()
+                self.ent_coef_optimizer.step()
+            else:
+                ent_coef = self.ent_coef_tensor
+            ent_coefs.append(ent_coef.item())
+
+            with th.no_grad():
+                next_actions, next_log_prob = self.actor.action_log_prob(next_observations)
+                next_q_values = th.cat(self.critic_target(next_observations, next_actions), dim=1)
+                next_q_values, _ = th.min(next_q_values, dim=1, keepdim=True)
+                next_q_values = next_q_values - ent_coef * next_log_prob.reshape(-1, 1)
+                target_q_values = data.rewards + (1 - data.dones) * self.gamma * next_q_values
+
+            current_q_values = self.critic(observations, data.actions)
+            critic_loss = 0.5 * sum(F.mse_loss(current_q, target_q_values) for current_q in current_q_values)
+            critic_losses.append(critic_loss.item())  # type: ignore[union-attr]
+            self.critic.optimizer.zero_grad()
+            critic_loss.backward()  # type: ignore[union-attr]
+            self.critic.optimizer.step()
+
+            q_values_pi = th.cat(self.critic(observations, actions_pi), dim=1)
+            min_qf_pi, _ = th.min(q_values_pi, dim=1, keepdim=True)
+            actor_loss = (ent_coef * log_prob - min_qf_pi).mean()
+            actor_losses.append(actor_loss.item())
+            self.actor.optimizer.zero_grad()
+            actor_loss.backward()
+            self.actor.optimizer.step()
+
+            if gradient_step % self.target_update_interval == 0:
+                polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
+                polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
+        self.timings["sac_context"] += context_time
+        self._n_updates += gradient_steps
+
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        self.logger.record("train/ent_coef", np.mean(ent_coefs))
+        self.logger.record("train/actor_loss", np.mean(actor_losses))
+        self.logger.record("train/critic_loss", np.mean(critic_losses))
+        if len(ent_coef_losses) > 0:
+            self.logger.record("train/ent_coef_loss", np.mean(ent_coef_losses))
+
+    # ------------------------------------------------------------------ inference
+    def infer_task(self, observation: np.ndarray) -> InferredTask:
+        """
+        The task the model infers from the window inside an observation.
+
+        :param observation: one ContextObservation vector or a batch (n, flat_dim)
+        :return: the posterior mean and log-variance of z and, with a fitted DPMM prior, the cluster of the mean
+        """
+        obs_tensor, vectorized = self.policy.obs_to_tensor(observation)
+        with th.no_grad():
+            posterior = self.policy.posterior(obs_tensor)  # type: ignore[arg-type]
+        mean = posterior.mu.cpu().numpy()
+        log_var = posterior.log_var.cpu().numpy()
+        cluster = self.prior.assign(mean)
+        if not vectorized:
+            return InferredTask(mean[0], log_var[0], None if cluster is None else int(cluster[0]))
+        return InferredTask(mean, log_var, cluster)
+
+    # ------------------------------------------------------------------ saving
+    def save(
+        self,
+        path: str | pathlib.Path | io.BufferedIOBase,
+        exclude: list[str] | None = None,
+        include: list[str] | None = None,
+    ) -> None:
+        # the prior goes into the zip as plain arrays (its state_dict), not as a pickled object
+        self._prior_state = self.prior.state_dict()
+        super().save(path, exclude=exclude, include=include)
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "task_inference", "prior", "_latent_pool", "timings"]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        state_dicts, variables = super()._get_torch_save_params()
+        return [*state_dicts, "policy.encoder_optimizer", "policy.decoder_optimizer"], variables
+
+
+def _saved_context_size(path: str | pathlib.Path | io.BufferedIOBase) -> int:
+    """Read ``context_size`` from a saved model's JSON data without loading the rest."""
+    with open_path(path, "r", verbose=0, suffix="zip") as file:
+        start = file.tell()
+        with zipfile.ZipFile(file) as archive:
+            data = json.loads(archive.read("data").decode())
+        file.seek(start)
+    if "context_size" not in data:
+        raise ValueError(f"{path} is not a SACMelts model (no context_size in its data)")
+    return int(data["context_size"])

@@ -1,0 +1,67 @@
+"""Loss of the task-inference model: reconstruction of (s', r) from (s, a, z) plus a KL to the prior."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch as th
+
+
+class TaskInferenceLoss(NamedTuple):
+    """The total loss and its (batch-mean) terms."""
+
+    loss: th.Tensor
+    recon_state: th.Tensor
+    recon_reward: th.Tensor
+    kl: th.Tensor
+
+
+def masked_mse(prediction: th.Tensor, target: th.Tensor, mask: th.Tensor) -> th.Tensor:
+    """
+    Per-sample mean squared error over the real rows (and over the feature dims).
+
+    :param prediction: (B, L, d) or (B, L)
+    :param target: same shape
+    :param mask: (B, L), 1 for real rows
+    :return: (B,) errors (0 for a sample without a real row)
+    """
+    error = (prediction - target).pow(2)
+    if error.dim() == 3:
+        error = error.mean(dim=-1)  # the 1 / dim(s) normalisation of eq. (37)
+    return (error * mask).sum(dim=1) / mask.sum(dim=1).clamp_min(1.0)
+
+
+def task_inference_loss(
+    next_obs_pred: th.Tensor,
+    next_obs: th.Tensor,
+    reward_pred: th.Tensor,
+    rewards: th.Tensor,
+    target_masks: th.Tensor,
+    kl: th.Tensor,
+    state_weight: float = 1.0 / 3.0,
+    reward_weight: float = 1.0 / 3.0,
+    kl_weight: float = 5e-4,
+) -> TaskInferenceLoss:
+    """
+    ``mean_b [ w_s * MSE_state_b + w_r * MSE_reward_b + beta * KL_b ]``.
+
+    MSE_state is averaged over the state dims and the real target rows, MSE_reward over the rows (the reference's
+    normalisation of eq. 37, with its 1/3 weights and beta = 5e-4). The reference sums over the batch instead of
+    averaging; with Adam that only rescales the gradient, which Adam undoes.
+
+    :param next_obs_pred: (B, L, obs_dim) predicted s'
+    :param next_obs: (B, L, obs_dim) true s'
+    :param reward_pred: (B, L) predicted r
+    :param rewards: (B, L) true r
+    :param target_masks: (B, L) real target rows
+    :param kl: (B,) KL(q(z | window) || prior)
+    :param state_weight: w_s
+    :param reward_weight: w_r
+    :param kl_weight: beta
+    :return: the loss and its terms
+    """
+    recon_state = masked_mse(next_obs_pred, next_obs, target_masks).mean()
+    recon_reward = masked_mse(reward_pred, rewards, target_masks).mean()
+    kl_mean = kl.mean()
+    loss = state_weight * recon_state + reward_weight * recon_reward + kl_weight * kl_mean
+    return TaskInferenceLoss(loss, recon_state, recon_reward, kl_mean)

@@ -1,0 +1,107 @@
+"""The task-inference model of MELTS: context encoder, task encoder and decoders in one module."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import torch as th
+from torch import nn
+
+from sb3_melts.task_inference.decoders import TransitionDecoder, reference_decoder_arch
+from sb3_melts.task_inference.encoders import ContextEncoder, TaskEncoder, reparameterize
+
+
+class Posterior(NamedTuple):
+    """q(z | window) = N(mu, diag exp(log_var))."""
+
+    mu: th.Tensor
+    log_var: th.Tensor
+
+
+class TaskInferenceModel(nn.Module):
+    """
+    window --GRU--> features --linear--> (mu, log sigma^2) --reparameterise--> z; decoders (s, a, z) -> s' and r.
+
+    Knows nothing of SB3: tensors in, tensors out.
+
+    :param obs_dim: dimension of s
+    :param action_dim: dimension of a
+    :param latent_dim: dimension of z (the reference: 8)
+    :param hidden_dim: GRU width (``None``: the reference's 5 * row_dim, 235 on Half-Cheetah)
+    :param state_decoder_arch: hidden sizes of the s' decoder (``None``: 5 * input, as the reference)
+    :param reward_decoder_arch: hidden sizes of the r decoder (``None``: 5, 5, 2.5 * input, as the reference)
+    """
+
+    def __init__(
+        self,
+        obs_dim: int,
+        action_dim: int,
+        latent_dim: int = 8,
+        hidden_dim: int | None = None,
+        state_decoder_arch: Sequence[int] | None = None,
+        reward_decoder_arch: Sequence[int] | None = None,
+    ) -> None:
+        super().__init__()
+        self.obs_dim = obs_dim
+        self.action_dim = action_dim
+        self.latent_dim = latent_dim
+        self.row_dim = 2 * obs_dim + action_dim + 1
+        self.hidden_dim = int(hidden_dim) if hidden_dim is not None else 5 * self.row_dim
+        if self.hidden_dim < 1:
+            raise ValueError(f"hidden_dim must be >= 1, got {hidden_dim}")
+        default_state, default_reward = reference_decoder_arch(obs_dim + action_dim + latent_dim)
+        self.context_encoder = ContextEncoder(self.row_dim, self.hidden_dim)
+        self.task_encoder = TaskEncoder(self.hidden_dim, latent_dim)
+        self.state_decoder = TransitionDecoder(
+            obs_dim, action_dim, latent_dim, obs_dim, state_decoder_arch if state_decoder_arch is not None else default_state
+        )
+        self.reward_decoder = TransitionDecoder(
+            obs_dim, action_dim, latent_dim, 1, reward_decoder_arch if reward_decoder_arch is not None else default_reward
+        )
+
+    def encoder_parameters(self) -> list[nn.Parameter]:
+        """Parameters of the GRU and the posterior heads."""
+        return [*self.context_encoder.parameters(), *self.task_encoder.parameters()]
+
+    def decoder_parameters(self) -> list[nn.Parameter]:
+        """Parameters of both decoders."""
+        return [*self.state_decoder.parameters(), *self.reward_decoder.parameters()]
+
+    def encode(self, contexts: th.Tensor, masks: th.Tensor | None = None) -> Posterior:
+        """
+        :param contexts: (B, n_w, row_dim) windows
+        :param masks: (B, n_w)
+        :return: the posterior of each window
+        """
+        return Posterior(*self.task_encoder(self.context_encoder(contexts, masks)))
+
+    def encode_pair(self, contexts: th.Tensor, masks: th.Tensor | None = None) -> tuple[Posterior, Posterior]:
+        """
+        Posteriors for s and s' from one GRU pass over the ``n_w + 1`` rows ``p - n_w ... p``.
+
+        The first is exactly the window of ``s_p``; the second reads all ``n_w + 1`` rows (one more than the window of
+        ``s_{p+1}`` when acting, which drops row ``p - n_w``): a GRU cannot forget its first input, and this halves
+        the work against encoding two windows.
+
+        :param contexts: (B, n_w + 1, row_dim)
+        :param masks: (B, n_w + 1)
+        :return: the posteriors of s and of s'
+        """
+        features = self.context_encoder.hidden_states(contexts, masks)
+        mu, log_var = self.task_encoder(features[:, -2:])
+        return Posterior(mu[:, 0], log_var[:, 0]), Posterior(mu[:, 1], log_var[:, 1])
+
+    def decode(self, obs: th.Tensor, actions: th.Tensor, latents: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """
+        :param obs: (B, L, obs_dim)
+        :param actions: (B, L, action_dim)
+        :param latents: (B, latent_dim)
+        :return: predicted s' (B, L, obs_dim) and r (B, L)
+        """
+        return self.state_decoder(obs, actions, latents), self.reward_decoder(obs, actions, latents).squeeze(-1)
+
+    @staticmethod
+    def sample(posterior: Posterior) -> th.Tensor:
+        """A reparameterised sample of z."""
+        return reparameterize(posterior.mu, posterior.log_var)
