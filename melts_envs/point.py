@@ -11,7 +11,7 @@ import numpy as np
 from gymnasium import spaces
 
 from melts_envs.core import TaskEnvMixin
-from melts_envs.tasks import BaseTask, TaskSet, select_base_tasks
+from melts_envs.tasks import BaseTask, Task, TaskSet, select_base_tasks
 
 POINT_BASE_TASKS: tuple[BaseTask, ...] = (
     BaseTask("goal", 0.5, 1.5, target_dim=2, sampling="polar", description="goal position (x, y)"),
@@ -135,3 +135,26 @@ class MeltsPointEnv(TaskEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         row = int(round((self.arena - self._py) * scale))
         image[max(row - 1, 0) : row + 2, max(col - 1, 0) : col + 2] = self.COLORS[self._task.base_task_id % 3]
         return image
+
+
+def point_oracle_action(obs: np.ndarray, task: Task, gain: float = 3.0) -> np.ndarray:
+    """
+    A scripted policy that knows the task: the reference return for learned policies on ``MeltsPoint-v0``.
+
+    :param obs: observation ``[px, py, vx, vy]``
+    :param task: the current task
+    :param gain: proportional gain
+    :return: the action (float32, in ``[-1, 1]^2``)
+    """
+    p = np.asarray(obs[:2], dtype=np.float64)
+    v = np.asarray(obs[2:4], dtype=np.float64)
+    if task.base_task == "goal":
+        action = gain * (np.asarray(task.target) - p) - v
+    elif task.base_task == "velocity":
+        action = np.asarray(task.target, dtype=np.float64)
+    elif task.base_task == "ring":
+        radius = float(np.linalg.norm(p))
+        action = gain * (task.target[0] - radius) * p / max(radius, 1e-6)
+    else:
+        raise ValueError(f"Unknown base task {task.base_task!r}; valid base tasks: {[b.name for b in POINT_BASE_TASKS]}")
+    return np.clip(action, -1.0, 1.0).astype(np.float32)

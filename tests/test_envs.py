@@ -11,6 +11,7 @@ import pytest
 
 import melts_envs
 from melts_envs import BaseTask, Task, TaskSet
+from melts_envs.point import point_oracle_action
 
 SPLIT_SIZES = {
     "MeltsPoint-v0": (60, 30),
@@ -166,18 +167,6 @@ def test_point_reward_matches_hand_computation(base_task):
         assert type(reward) is float and terminated is False and truncated is False
 
 
-def _point_oracle(obs, task):
-    p, v = obs[:2].astype(np.float64), obs[2:].astype(np.float64)
-    if task.base_task == "goal":
-        action = 3.0 * (np.array(task.target) - p) - v
-    elif task.base_task == "velocity":
-        action = np.array(task.target)
-    else:
-        radius = np.linalg.norm(p)
-        action = 3.0 * (task.target[0] - radius) * p / max(radius, 1e-6)
-    return np.clip(action, -1, 1).astype(np.float32)
-
-
 def test_point_task_blind_policies_do_clearly_worse_than_the_oracle():
     env = gym.make("MeltsPoint-v0", split="test")
 
@@ -192,11 +181,11 @@ def test_point_task_blind_policies_do_clearly_worse_than_the_oracle():
             returns.append(total)
         return float(np.mean(returns))
 
-    oracle = mean_return(_point_oracle)
+    oracle = mean_return(point_oracle_action)
     blind = max(
         mean_return(lambda o, t: np.zeros(2, np.float32)),
-        mean_return(lambda o, t: _point_oracle(o, Task("goal", 0, (0.75, 0.0)))),
-        mean_return(lambda o, t: _point_oracle(o, Task("ring", 2, 1.0))),
+        mean_return(lambda o, t: point_oracle_action(o, Task("goal", 0, (0.75, 0.0)))),
+        mean_return(lambda o, t: point_oracle_action(o, Task("ring", 2, 1.0))),
         mean_return(lambda o, t: np.array([0.2, 0.0], np.float32)),
     )
     assert oracle > -10.0
