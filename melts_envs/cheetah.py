@@ -62,8 +62,9 @@ class MeltsCheetahEnv(MujocoTaskMixin, HalfCheetahEnv):
 
     Observation (20, float32): ``qpos[1:9]`` (rootz, rooty, 6 joints), ``qvel[0:9]``, torso body position
     (x = rootx, y = 0, z = 0.7 + rootz) of the current state (the reference read ``mjData.xpos``, which after
-    ``mj_step`` lags one 0.01 s substep behind ``qpos``). Action: 6 torques in ``[-1, 1]`` (clipped). Reset: ``qpos + U(+-0.1)``,
-    ``qvel + 0.1 N(0, 1)``. No termination; episodes end by the registered time limit (200 steps = 10 s).
+    ``mj_step`` lags one 0.01 s substep behind ``qpos``). Action: 6 torques in ``[-1, 1]`` (clipped).
+    Reset: ``qpos + U(+-0.1)``, ``qvel + 0.1 N(0, 1)``. No termination; episodes end by the registered time limit
+    (200 steps = 10 s).
 
     Rewards with ``reward_mode="reference"`` (the authors' code, the default), ``c = -ctrl_cost_weight * sum(a^2)``:
 

@@ -50,7 +50,7 @@ class MeltsPointEnv(TaskEnvMixin, gym.Env[np.ndarray, np.ndarray]):
     :param render_mode: only ``"rgb_array"`` (a small top-down picture, coloured by base task)
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}  # noqa: RUF012
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
     # RGB per base task for render(), in id order
     COLORS: tuple[tuple[int, int, int], ...] = ((230, 60, 60), (60, 180, 60), (70, 90, 230))
 
@@ -131,8 +131,8 @@ class MeltsPointEnv(TaskEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         size = 64
         image = np.full((size, size, 3), 255, dtype=np.uint8)
         scale = (size - 1) / (2 * self.arena)
-        col = int(round((self._px + self.arena) * scale))
-        row = int(round((self.arena - self._py) * scale))
+        col = round((self._px + self.arena) * scale)
+        row = round((self.arena - self._py) * scale)
         image[max(row - 1, 0) : row + 2, max(col - 1, 0) : col + 2] = self.COLORS[self._task.base_task_id % 3]
         return image
 

@@ -131,7 +131,7 @@ class BaseTask:
         if self.sampling == "polar":
             radius = np.sqrt(rng.uniform(self.low**2, self.high**2, size=n))
             angle = rng.uniform(0.0, 2.0 * np.pi, size=n)
-            return [(float(r * np.cos(a)), float(r * np.sin(a))) for r, a in zip(radius, angle)]
+            return [(float(r * np.cos(a)), float(r * np.sin(a))) for r, a in zip(radius, angle, strict=True)]
         if n % 4 != 0:
             raise ValueError(f"BaseTask {self.name!r}: 'axes' sampling needs a multiple of 4 targets, got {n}")
         norms = np.linspace(self.low, self.high, n // 4)

@@ -59,7 +59,9 @@ class NonStationary(gym.Wrapper, gym.utils.RecordConstructorArgs):
         ):
             raise ValueError(f"switch_every must be a positive int (steps between switches), got {switch_every!r}")
         if switch_prob is not None and not (
-            isinstance(switch_prob, (float, int, np.floating)) and not isinstance(switch_prob, bool) and 0.0 < switch_prob <= 1.0
+            isinstance(switch_prob, (float, int, np.floating))
+            and not isinstance(switch_prob, bool)
+            and 0.0 < switch_prob <= 1.0
         ):
             raise ValueError(f"switch_prob must be a float in (0, 1] (switch probability per step), got {switch_prob!r}")
         self.switch_every = None if switch_every is None else int(switch_every)

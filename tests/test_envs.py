@@ -210,12 +210,12 @@ def test_point_render_rgb_array_colours_by_base_task():
 def test_unknown_and_empty_base_tasks_name_the_valid_choices():
     with pytest.raises(ValueError, match=r"Unknown base task\(s\) \['fly'\].*'goal', 'velocity', 'ring'"):
         gym.make("MeltsPoint-v0", base_tasks=["goal", "fly"])
-    with pytest.raises(ValueError, match="base_tasks is empty.*velocity_forward"):
+    with pytest.raises(ValueError, match=r"base_tasks is empty.*velocity_forward"):
         gym.make("MeltsCheetah8-v0", base_tasks=[])
     with pytest.raises(TypeError, match="sequence of names"):
         gym.make("MeltsPoint-v0", base_tasks="goal")
     env = gym.make("MeltsPoint-v0").unwrapped
-    with pytest.raises(ValueError, match="Unknown base task 'fly'.*'goal', 'velocity', 'ring'"):
+    with pytest.raises(ValueError, match=r"Unknown base task 'fly'.*'goal', 'velocity', 'ring'"):
         env.make_task("fly", 1.0)
     with pytest.raises(ValueError, match="Unknown base task 'fly'"):
         env.reset(options={"task": Task("fly", 0, (1.0,))})
@@ -230,7 +230,7 @@ def test_target_outside_range_is_rejected():
         env.reset(options={"task": Task("goal", 0, (3.0, 0.0))})
     with pytest.raises(ValueError, match="2 value"):
         env.make_task("goal", 1.0)
-    with pytest.raises(ValueError, match="base_task_id=1.*'goal' has id 0"):
+    with pytest.raises(ValueError, match=r"base_task_id=1.*'goal' has id 0"):
         env.reset(options={"task": Task("goal", 1, (1.0, 0.0))})
 
 

@@ -100,7 +100,7 @@ def test_sequential_phase_boundaries_follow_the_env_step_counter():
     env = _seq(phase_steps=5)
     env.reset(seed=0)
     seen = []
-    for phase_index in range(6):
+    for _phase_index in range(6):
         _, info = env.reset()
         seen.append((env.total_steps, info["phase"], info["base_task_id"]))
         assert info["task"] in env.phase_tasks()
@@ -143,7 +143,7 @@ def test_sequential_bad_arguments():
         _seq(phase_steps=0)
     with pytest.raises(ValueError, match="fixes 'base_tasks'"):
         _seq(base_tasks=["jump"])
-    with pytest.raises(ValueError, match="phase must be in 0..3"):
+    with pytest.raises(ValueError, match=r"phase must be in 0\.\.3"):
         _seq().phase_tasks(4)
 
 
