@@ -89,3 +89,26 @@ def test_dpmm_prior_kl_against_hand_computation(assignment):
     assert prior.kl(mu, logvar).item() == pytest.approx(expected)
     assert prior.n_components == 2
     np.testing.assert_array_equal(prior.assign(np.zeros((3, 2))), [1, 1, 1])
+
+
+def test_dpmm_prior_fits_refits_and_round_trips():
+    rng = np.random.default_rng(0)
+    z = np.concatenate([rng.normal(-3.0, 0.3, size=(300, 2)), rng.normal(3.0, 0.3, size=(300, 2))])
+    prior = make_prior("dpmm", 2, kl_assignment="soft", seed=0)
+    assert prior.n_components == 1 and not prior.fitted
+    prior.fit(z)
+    assert prior.fitted and prior.n_components == 2
+    np.testing.assert_allclose(prior.weights.sum(), 1.0)
+    # A posterior sitting on a cluster pays less KL than one between the clusters.
+    mu = th.tensor([[-3.0, -3.0], [0.0, 0.0]])
+    logvar = th.full((2, 2), np.log(0.09))
+    kl = prior.kl(mu, logvar)
+    assert kl[0] < 0.5 < kl[1]
+    # Warm refit on moved latents keeps the two clusters.
+    prior.fit(z + 0.5)
+    assert prior.n_fits == 2 and prior.n_components == 2
+    restored = DPMMPrior(2, seed=1).load_state_dict(prior.state_dict())
+    np.testing.assert_allclose(restored.kl(mu, logvar).numpy(), prior.kl(mu, logvar).numpy())
+    np.testing.assert_array_equal(restored.assign(z), prior.assign(z))
+    with pytest.raises(ValueError, match="'dpmm' prior state into a 'gauss' prior"):
+        GaussianPrior(2).load_state_dict(prior.state_dict())
