@@ -282,9 +282,22 @@ def local_step(X: np.ndarray, post: Posterior, X2: np.ndarray | None = None) -> 
     :return: resp (N, K) and log-resp (N, K)
     """
     log_r = expected_loglik(X, post, X2) + expected_log_pi(post.eta1, post.eta0)[None, :]
-    log_r -= np.max(log_r, axis=1, keepdims=True)
-    log_r -= np.log(np.sum(np.exp(log_r), axis=1, keepdims=True))
-    return np.exp(log_r), log_r
+    return normalize_log_rows(log_r)
+
+
+def normalize_log_rows(log_p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """
+    Row-wise softmax with one exponential: returns (p, log p) for unnormalised log-probabilities (changed in place).
+
+    :param log_p: shape (N, K)
+    :return: probabilities and their logs
+    """
+    log_p -= np.max(log_p, axis=1, keepdims=True)
+    p = np.exp(log_p)
+    norm = np.sum(p, axis=1, keepdims=True)
+    p /= norm
+    log_p -= np.log(norm)
+    return p, log_p
 
 
 def pair_merge_data_gain(prior: NormalGammaPrior, N: np.ndarray, Sx: np.ndarray, Sxx: np.ndarray) -> np.ndarray:

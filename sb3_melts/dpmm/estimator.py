@@ -22,7 +22,7 @@ from sb3_melts.dpmm.memo import MemoState
 from sb3_melts.dpmm.moves import BirthSettings, delete_moves, merge_moves, sort_move, try_birth
 
 _POSITIVE_FLOATS = ("gamma0", "sF", "kappa0")
-_POSITIVE_INTS = ("n_batches", "n_laps", "n_fresh", "max_components")
+_POSITIVE_INTS = ("n_batches", "n_laps", "n_fresh", "max_components", "birth_max_seed_points")
 _NON_NEGATIVE_INTS = ("birth_refine_steps", "birth_extend_steps", "birth_kmeans_iters", "max_merges_per_lap")
 _NON_NEGATIVE_FLOATS = ("birth_min_size", "birth_reactivate_change", "merge_tol", "delete_max_size")
 
@@ -56,6 +56,8 @@ class DPMM:
     :param birth_refine_steps: restricted local steps refining a proposal on its batch
     :param birth_extend_steps: restricted local steps on all of the target's points before the proposal is judged
     :param birth_reactivate_change: a target whose birth failed is retried once its size changed by this fraction
+    :param birth_max_seed_points: at most this many of the batch's target points (drawn at random) seed and refine a
+        proposal; the extension to all of the target's points follows
     :param merge_tol: an accepted merge may lower the ELBO by at most ``merge_tol * N * D`` (bnpy: 1e-6; 0 = never)
     :param max_merges_per_lap: the most merges accepted at the end of one lap
     :param delete_max_size: components lighter than this are offered a delete move at the end of every lap
@@ -83,6 +85,7 @@ class DPMM:
         birth_refine_steps: int = 3,
         birth_extend_steps: int = 2,
         birth_reactivate_change: float = 0.05,
+        birth_max_seed_points: int = 2000,
         merge_tol: float = 0.0,
         max_merges_per_lap: int = 100,
         delete_max_size: float = 1.0,
@@ -107,6 +110,7 @@ class DPMM:
         self.birth_refine_steps = birth_refine_steps
         self.birth_extend_steps = birth_extend_steps
         self.birth_reactivate_change = birth_reactivate_change
+        self.birth_max_seed_points = birth_max_seed_points
         self.merge_tol = merge_tol
         self.max_merges_per_lap = max_merges_per_lap
         self.delete_max_size = delete_max_size
@@ -129,7 +133,7 @@ class DPMM:
     _PARAM_NAMES = (
         "gamma0", "sF", "ecov_mat", "kappa0", "nu0", "n_batches", "n_laps", "birth_start_lap", "birth_stop_lap",
         "merge_start_lap", "n_fresh", "birth_min_size", "birth_min_resp", "birth_kmeans_iters", "birth_refine_steps",
-        "birth_extend_steps", "birth_reactivate_change", "merge_tol", "max_merges_per_lap", "delete_max_size",
+        "birth_extend_steps", "birth_reactivate_change", "birth_max_seed_points", "merge_tol", "max_merges_per_lap", "delete_max_size",
         "max_components", "warm_start", "random_state",
     )  # fmt: skip
 
@@ -194,6 +198,7 @@ class DPMM:
             extend_steps=int(self.birth_extend_steps),
             reactivate_change=float(self.birth_reactivate_change),
             max_components=int(self.max_components),
+            max_seed_points=int(self.birth_max_seed_points),
         )
 
     def _get_rng(self) -> np.random.Generator:

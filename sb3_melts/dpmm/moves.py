@@ -18,6 +18,7 @@ from sb3_melts.dpmm.elbo import (
     expected_log_pi,
     expected_loglik,
     global_step,
+    normalize_log_rows,
     pair_merge_data_gain,
 )
 from sb3_melts.dpmm.memo import MemoState
@@ -39,17 +40,12 @@ class BirthSettings:
     extend_steps: int  # restricted steps on all of the target's points before judging the proposal
     reactivate_change: float  # retry a failed target once its size changed by this fraction
     max_components: int  # Kmax
+    max_seed_points: int = 2000  # at most this many batch atoms seed and refine a proposal
 
 
 # --------------------------------------------------------------------------------------------------------------------
 # helpers
 # --------------------------------------------------------------------------------------------------------------------
-def _softmax_rows(log_p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    log_p = log_p - np.max(log_p, axis=1, keepdims=True)
-    log_p -= np.log(np.sum(np.exp(log_p), axis=1, keepdims=True))
-    return np.exp(log_p), log_p
-
-
 def _weighted_stats(r: np.ndarray, X: np.ndarray, X2: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return r.sum(0), r.T @ X, r.T @ X2
 
@@ -105,7 +101,7 @@ def _restricted_resp(
     """Restricted local step: redistribute each point's target responsibility over the new components only."""
     post = global_step(prior, gamma0, N, Sx, Sxx)
     log_w = np.log(N + 1e-3) - np.log(np.sum(N + 1e-3))
-    S, log_S = _softmax_rows(expected_loglik(X, post, X2) + log_w[None, :])
+    S, log_S = normalize_log_rows(expected_loglik(X, post, X2) + log_w[None, :])
     return r_target[:, None] * S, log_S
 
 
@@ -155,6 +151,10 @@ def try_birth(state: MemoState, k: int, b: int, cfg: BirthSettings, rng: np.rand
     if w.size < 2 or w.sum() < cfg.min_size:
         return 0
     Xb, X2b = state.X[sl][seed_mask], state.X2[sl][seed_mask]
+    if w.size > cfg.max_seed_points:
+        # The seed only has to find the modes; its refinement on all of the target's points comes later.
+        pick = rng.choice(w.size, cfg.max_seed_points, replace=False)
+        w, Xb, X2b = w[pick], Xb[pick], X2b[pick]
     scale = np.sqrt(state.post.expected_var[k])
     labels = weighted_kmeans(Xb / scale, w, n_fresh, cfg.kmeans_iters, rng)
     if labels.max() < 1:
@@ -199,43 +199,49 @@ def try_birth(state: MemoState, k: int, b: int, cfg: BirthSettings, rng: np.rand
     J = RA.shape[1]
     if J < 2:
         return 0
-    H_new = -np.sum(RA * np.log(np.maximum(RA, 1e-300)), axis=0)
+    H_new = -np.sum(RA * (np.log(rA)[:, None] + log_S), axis=0)
 
     others = np.delete(np.arange(state.n_components), k)
+    rem = (rem_N, rem_Sx, rem_Sxx, rem_H)
 
-    def proposal(RA_: np.ndarray, H_: np.ndarray) -> tuple[float, tuple[np.ndarray, ...], int]:
-        Nn, Sxn, Sxxn = _weighted_stats(RA_, XA, X2A)
+    def proposal(st: tuple[np.ndarray, ...]) -> float:
+        Nn, Sxn, Sxxn, Hn = (s.copy() for s in st)
         j_rem = int(np.argmax(Nn))
-        Nn[j_rem] += rem_N
-        Sxn[j_rem] += rem_Sx
-        Sxxn[j_rem] += rem_Sxx
-        Hn = H_.copy()
-        Hn[j_rem] += rem_H
+        for arr, r_ in zip((Nn, Sxn, Sxxn, Hn), rem):
+            arr[j_rem] += r_
         N_all = np.concatenate((state.N[others], Nn))
         order = np.argsort(-N_all, kind="stable")
-        Sx_all = np.concatenate((state.Sx[others], Sxn))[order]
-        Sxx_all = np.concatenate((state.Sxx[others], Sxxn))[order]
-        H_all = np.concatenate((state.H[others], Hn))[order]
-        L, _ = state.elbo_of(N_all[order], Sx_all, Sxx_all, H_all)
-        return L, (RA_, Hn), j_rem
+        L, _ = state.elbo_of(
+            N_all[order],
+            np.concatenate((state.Sx[others], Sxn))[order],
+            np.concatenate((state.Sxx[others], Sxxn))[order],
+            np.concatenate((state.H[others], Hn))[order],
+        )
+        return L
 
-    L_prop, _, _ = proposal(RA, H_new)
+    st = (*_weighted_stats(RA, XA, X2A), H_new)
+    L_prop = proposal(st)
     # Cleanup: greedily merge pairs of new components while that raises the ELBO (exact merged entropy on the atoms).
     while J > 2:
-        best = (L_prop, None)
+        best_L, best = L_prop, None
         for i in range(J):
             for j in range(i + 1, J):
                 merged = RA[:, i] + RA[:, j]
-                RA_m = np.delete(RA, j, axis=1)
-                RA_m[:, i] = merged
-                H_m = np.delete(H_new, j)
-                H_m[i] = -np.sum(merged * np.log(np.maximum(merged, 1e-300)))
-                L_m, _, _ = proposal(RA_m, H_m)
-                if L_m > best[0]:
-                    best = (L_m, (RA_m, H_m))
-        if best[1] is None:
+                h_ij = -np.sum(merged * np.log(np.maximum(merged, 1e-300)))
+                st_m = tuple(np.delete(s, j, axis=0) for s in st)
+                for s_m, s in zip(st_m, st):
+                    s_m[i] = s[i] + s[j]
+                st_m[3][i] = h_ij
+                L_m = proposal(st_m)
+                if L_m > best_L:
+                    best_L, best = L_m, (i, j, st_m)
+        if best is None:
             break
-        L_prop, (RA, H_new) = best[0], best[1]
+        i, j, st = best
+        L_prop = best_L
+        merged = RA[:, i] + RA[:, j]
+        RA = np.delete(RA, j, axis=1)
+        RA[:, i] = merged
         J -= 1
 
     if not L_prop > state.L:
@@ -243,7 +249,7 @@ def try_birth(state: MemoState, k: int, b: int, cfg: BirthSettings, rng: np.rand
 
     # Accept: the remainder component takes column k (its non-atom rows keep their responsibility), the others are
     # appended; then the whole state is put in decreasing-size order, as the proposal was evaluated.
-    _, _, j_rem = proposal(RA, H_new)
+    j_rem = int(np.argmax(st[0]))
     new_cols = [j for j in range(J) if j != j_rem]
     R = state.R
     R[atoms, k] = RA[:, j_rem]
@@ -379,7 +385,7 @@ def delete_moves(state: MemoState, max_size: float, tol: float) -> int:
                 eta1=post.eta1[others], eta0=post.eta0[others],
             )
             log_p = expected_loglik(state.X[rows], sub, state.X2[rows]) + expected_log_pi(sub.eta1, sub.eta0)[None, :]
-            S, _ = _softmax_rows(log_p)
+            S, _ = normalize_log_rows(log_p)
             R_new = R_old + state.R[rows, k][:, None] * S
         else:
             R_new = R_old
