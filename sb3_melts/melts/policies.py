@@ -186,6 +186,18 @@ class MeltsPolicy(SACPolicy):
             return self.latent(post), self.latent(next_post)
 
     # ------------------------------------------------------------------ acting
+    def obs_to_tensor(self, observation: np.ndarray | dict[str, np.ndarray]) -> tuple[th.Tensor, bool]:  # type: ignore[override]
+        shape = np.shape(observation)
+        if isinstance(observation, np.ndarray) and shape and shape[-1] == self.layout.obs_dim != self.layout.flat_dim:
+            raise ValueError(
+                f"Unexpected observation shape {shape}: this is a plain observation of size {self.layout.obs_dim}, but "
+                f"MELTS acts on ContextObservation vectors of size {self.layout.flat_dim} (the state plus the last "
+                f"{self.context_size} transitions). Wrap the env with "
+                f"sb3_melts.common.wrappers.ContextObservation(env, context_size={self.context_size}); SACMelts does it "
+                "for the envs it is given."
+            )
+        return super().obs_to_tensor(observation)
+
     def forward(self, obs: th.Tensor, deterministic: bool = False) -> th.Tensor:
         return self._predict(obs, deterministic=deterministic)
 

@@ -1,0 +1,284 @@
+"""SACMelts and the SB3 API: run, predict, save/load, replay buffer, VecEnvs, VecNormalize, bad input."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.env_checker import check_env
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+import melts_envs  # noqa: F401  (registers the ids)
+from sb3_melts import MeltsPolicy, SACMelts
+from sb3_melts.common.wrappers import ContextObservation
+
+TINY = dict(
+    learning_starts=60,
+    train_freq=40,
+    gradient_steps=8,
+    batch_size=32,
+    buffer_size=1000,
+    task_inference_batch_size=32,
+    task_inference_ratio=0.25,
+    context_size=4,
+    latent_dim=3,
+    encoder_hidden_dim=16,
+    policy_kwargs=dict(net_arch=[16, 16]),
+    seed=0,
+    device="cpu",
+)
+
+
+def tiny(env="MeltsPoint-v0", **kwargs) -> SACMelts:
+    return SACMelts("MlpPolicy", env, **{**TINY, **kwargs})
+
+
+class NoTaskEnv(gym.Env):
+    """A plain continuous env whose info has no task: MELTS still runs (the task is only for diagnostics)."""
+
+    observation_space = spaces.Box(-1, 1, (3,), np.float32)
+    action_space = spaces.Box(-2, 2, (1,), np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self._t = 0
+        return self.np_random.uniform(-1, 1, 3).astype(np.float32), {}
+
+    def step(self, action):
+        self._t += 1
+        obs = self.np_random.uniform(-1, 1, 3).astype(np.float32)
+        return obs, -float(np.square(action).sum()), False, self._t >= 20, {}
+
+
+def test_learn_logs_task_inference_next_to_sac() -> None:
+    model = tiny().learn(200)
+    values = model.logger.name_to_value
+    for key in ("train/recon_state", "train/recon_reward", "train/kl", "train/z_std", "train/z_mean_abs", "train/actor_loss"):
+        assert key in values and np.isfinite(values[key]), key
+    assert model.policy.task_inference.hidden_dim == 16
+    assert model._n_task_inference_steps == int(model._n_updates * 0.25)
+    assert isinstance(model.policy, MeltsPolicy)
+    assert model.observation_space.shape == (4 + 4 * (2 * 4 + 2 + 1 + 1),)
+
+
+def test_reference_defaults() -> None:
+    model = SACMelts("MlpPolicy", "MeltsPoint-v0", device="cpu", buffer_size=1000)
+    assert model.policy.net_arch == [300, 300, 300]
+    assert float(model.ent_coef_tensor) == pytest.approx(0.2)
+    assert (model.gamma, model.tau, model.batch_size, model.task_inference_batch_size) == (0.99, 0.005, 256, 4096)
+    assert model.gradient_steps * model.task_inference_ratio == 8  # 2048 : 128 per 16,000 steps = 128 : 8 per 1,000
+    assert model.gradient_steps / model.train_freq.frequency == pytest.approx(2048 / 16000)
+    assert (model.context_size, model.latent_dim, model.kl_weight) == (16, 8, 5e-4)
+
+
+def test_wrapper_passes_check_env() -> None:
+    check_env(ContextObservation(gym.make("MeltsPoint-v0"), 3))
+
+
+def test_predict_loop_equals_evaluate_policy() -> None:
+    model = tiny().learn(150)
+    env = DummyVecEnv([lambda: ContextObservation(gym.make("MeltsPoint-v0"), 4)])
+    env.seed(5)
+    obs = env.reset()
+    loop_actions = []
+    for _ in range(50):  # one episode
+        action, _ = model.predict(obs, deterministic=True)
+        loop_actions.append(action.copy())
+        obs, _, dones, _ = env.step(action)
+    assert dones[0]
+    seen = []
+    env.seed(5)
+    evaluate_policy(model, env, n_eval_episodes=1, deterministic=True, callback=lambda loc, _: seen.append(loc["actions"].copy()))
+    np.testing.assert_array_equal(np.concatenate(loop_actions), np.concatenate(seen))
+    # the window matters: the same s with another window gives another action
+    obs = env.reset()
+    for _ in range(5):
+        obs, *_ = env.step(model.predict(obs, deterministic=True)[0])
+    blank = obs.copy()
+    blank[:, 4:] = 0.0
+    assert not np.allclose(model.predict(obs, deterministic=True)[0], model.predict(blank, deterministic=True)[0])
+
+
+def test_single_observation_predict_and_infer_task() -> None:
+    model = tiny()
+    env = ContextObservation(gym.make("MeltsPoint-v0"), 4)
+    obs, _ = env.reset(seed=0)
+    action, _ = model.predict(obs, deterministic=True)
+    assert action.shape == (2,)
+    task = model.infer_task(obs)
+    assert task.mean.shape == (3,) and task.log_var.shape == (3,) and task.cluster is None
+    batch = model.infer_task(np.stack([obs, obs]))
+    assert batch.mean.shape == (2, 3)
+    np.testing.assert_allclose(batch.mean[0], task.mean, atol=1e-6)
+    with pytest.raises(ValueError, match="plain observation of size 4.*ContextObservation"):
+        model.predict(obs[:4])
+    with pytest.raises(ValueError, match="Unexpected observation shape"):
+        model.predict(obs[:7])
+
+
+def test_save_load_identity(tmp_path) -> None:
+    model = tiny(prior="gauss").learn(200)
+    env = ContextObservation(gym.make("MeltsPoint-v0"), 4)
+    observations = []
+    obs, _ = env.reset(seed=1)
+    for _ in range(12):
+        observations.append(obs)
+        obs, *_ = env.step(env.action_space.sample())
+    observations = np.stack(observations)
+    before, _ = model.predict(observations, deterministic=True)
+    model.save(tmp_path / "model.zip")
+    loaded = SACMelts.load(tmp_path / "model.zip", env="MeltsPoint-v0", device="cpu")
+    after, _ = loaded.predict(observations, deterministic=True)
+    np.testing.assert_array_equal(before, after)
+    for name, tensor in model.policy.state_dict().items():
+        th.testing.assert_close(tensor, loaded.policy.state_dict()[name], rtol=0, atol=0)
+    for opt in ("encoder_optimizer", "decoder_optimizer"):
+        saved = getattr(model.policy, opt).state_dict()["state"]
+        restored = getattr(loaded.policy, opt).state_dict()["state"]
+        assert saved.keys() == restored.keys() and len(saved) > 0
+        for key in saved:
+            th.testing.assert_close(saved[key]["exp_avg"], restored[key]["exp_avg"])
+    assert loaded.context_size == 4 and loaded.latent_dim == 3 and loaded.prior_name == "gauss"
+    assert loaded._n_task_inference_steps == model._n_task_inference_steps
+    np.testing.assert_array_equal(model.infer_task(observations).mean, loaded.infer_task(observations).mean)
+    # training goes on
+    steps = loaded.num_timesteps
+    loaded.learn(80, reset_num_timesteps=False)
+    assert loaded.num_timesteps == steps + 80
+    # policy-only save/load
+    model.policy.save(tmp_path / "policy.pth")
+    policy = MeltsPolicy.load(tmp_path / "policy.pth", device="cpu")
+    np.testing.assert_array_equal(policy.predict(observations, deterministic=True)[0], before)
+
+
+def test_load_without_env_and_with_other_context_size(tmp_path) -> None:
+    model = tiny(context_size=2)
+    model.save(tmp_path / "m")
+    loaded = SACMelts.load(tmp_path / "m", device="cpu")
+    assert loaded.context_size == 2 and loaded.env is None
+    loaded.set_env(gym.make("MeltsPoint-v0"))
+    loaded.learn(70)
+
+
+def test_replay_buffer_round_trip(tmp_path) -> None:
+    model = tiny().learn(120)
+    model.save_replay_buffer(tmp_path / "buffer.pkl")
+    other = tiny()
+    other.load_replay_buffer(tmp_path / "buffer.pkl")
+    assert other.replay_buffer.size() == 120
+    model.replay_buffer.seed(3)
+    other.replay_buffer.seed(3)
+    a, b = model.replay_buffer.sample(16), other.replay_buffer.sample(16)
+    th.testing.assert_close(a.contexts, b.contexts)
+    np.testing.assert_array_equal(model.replay_buffer.task_ids, other.replay_buffer.task_ids)
+    assert set(np.unique(model.replay_buffer.task_ids[:120])) <= {0, 1, 2}
+
+
+def test_multi_env_and_vec_normalize_rewards() -> None:
+    venv = make_vec_env("MeltsPoint-v0", n_envs=2, seed=0)  # plain DummyVecEnv: re-wrapped by SACMelts
+    model = tiny(venv, train_freq=20)
+    assert model.n_envs == 2 and all(model.env.env_is_wrapped(ContextObservation))
+    model.learn(160)
+    assert model.replay_buffer.size() == 80
+    wrapped = make_vec_env("MeltsPoint-v0", n_envs=2, wrapper_class=ContextObservation, wrapper_kwargs=dict(context_size=4))
+    tiny(VecNormalize(wrapped, norm_obs=False, norm_reward=True)).learn(100)
+
+
+def test_learn_twice_with_reset_starts_new_episodes() -> None:
+    model = tiny().learn(70)
+    slot = model.replay_buffer.pos
+    assert model.replay_buffer.episode_steps[slot - 1, 0] > 0  # stopped mid-episode
+    model.learn(30, reset_num_timesteps=True)  # the env is reset
+    assert model.replay_buffer.episode_steps[slot, 0] == 0
+    assert model.replay_buffer.episode_steps[slot + 1, 0] == 1
+
+
+def test_progress_bar_and_tensorboard(tmp_path) -> None:
+    pytest.importorskip("tqdm")
+    pytest.importorskip("tensorboard")
+    model = tiny(tensorboard_log=str(tmp_path))
+    model.learn(100, progress_bar=True)
+    assert any(p.name.startswith("SACMelts_") for p in tmp_path.iterdir())
+
+
+def test_env_without_task_info_works() -> None:
+    model = tiny(NoTaskEnv()).learn(100)
+    assert (model.replay_buffer.task_ids[:100] == -1).all()
+    action, _ = model.predict(model.env.reset(), deterministic=True)
+    assert np.all(np.abs(action) <= 2)
+
+
+@pytest.mark.parametrize(
+    "env, error, match",
+    [
+        ("Pendulum-v1", None, None),
+        ("CartPole-v1", TypeError, "continuous 1-D Box action space"),
+        (lambda: gym.wrappers.TimeLimit(DictObsEnv(), 10), TypeError, "Dict space"),
+        (lambda: ImageObsEnv(), TypeError, "images are not supported"),
+    ],
+)
+def test_bad_spaces(env, error, match) -> None:
+    env = env() if callable(env) else env
+    if error is None:
+        tiny(env)  # a plain Box env is fine
+        return
+    with pytest.raises(error, match=match):
+        tiny(env)
+
+
+class DictObsEnv(gym.Env):
+    observation_space = spaces.Dict({"a": spaces.Box(-1, 1, (2,), np.float32)})
+    action_space = spaces.Box(-1, 1, (1,), np.float32)
+
+
+class ImageObsEnv(gym.Env):
+    observation_space = spaces.Box(0, 255, (16, 16, 3), np.uint8)
+    action_space = spaces.Box(-1, 1, (1,), np.float32)
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(context_size=0), "context_size must be an integer >= 1"),
+        (dict(latent_dim=0), "latent_dim must be an integer >= 1"),
+        (dict(prior="gmm"), "prior must be one of"),
+        (dict(kl_assignment="medium"), "kl_assignment must be one of"),
+        (dict(reconstruction="future"), "reconstruction must be one of"),
+        (dict(sac_context="mode"), "sac_context must be one of"),
+        (dict(next_context="again"), "next_context must be one of"),
+        (dict(recency="exp"), "recency must be one of"),
+        (dict(task_inference_ratio=-1), "task_inference_ratio must be >= 0"),
+        (dict(kl_weight=-1.0), "kl_weight must be >= 0"),
+        (dict(dpmm_kwargs=dict(gamma0=1.0)), "dpmm_kwargs were given"),
+        (dict(optimize_memory_usage=True), "optimize_memory_usage"),
+        (dict(policy_kwargs=dict(latent_dim=5)), "Pass latent_dim to SACMelts directly"),
+    ],
+)
+def test_bad_arguments(kwargs, match) -> None:
+    with pytest.raises(ValueError, match=match):
+        tiny(**kwargs)
+
+
+def test_bad_vec_envs() -> None:
+    plain = make_vec_env("MeltsPoint-v0", n_envs=1)
+    with pytest.raises(ValueError, match="VecNormalize"):
+        tiny(VecNormalize(plain))  # cannot add the wrapper below a VecEnvWrapper
+    wrapped = make_vec_env("MeltsPoint-v0", n_envs=1, wrapper_class=ContextObservation, wrapper_kwargs=dict(context_size=4))
+    with pytest.raises(ValueError, match="norm_obs=True"):
+        tiny(VecNormalize(wrapped, norm_obs=True))
+    with pytest.raises(ValueError, match="context_size"):
+        tiny(ContextObservation(gym.make("MeltsPoint-v0"), 7))
+    with pytest.raises(ValueError, match="context_size must be an integer"):
+        ContextObservation(gym.make("MeltsPoint-v0"), 0)
+
+
+def test_device_auto() -> None:
+    model = SACMelts("MlpPolicy", "MeltsPoint-v0", **{**TINY, "device": "auto"})
+    expected = "cuda" if th.cuda.is_available() else "cpu"
+    assert model.device.type == expected
+    assert next(model.policy.task_inference.parameters()).device.type == expected
+    model.learn(80)
