@@ -1,10 +1,11 @@
 """Environment throughput: every melts_envs suite next to the gymnasium env it builds on, in the same run.
 
-Each pair is stepped with the same pre-drawn uniform random actions through ``gym.make`` (same wrapper stack),
-resetting on termination/truncation. Suite and peer alternate over several rounds and the best round of each
-counts, so a burst of load from other processes hurts both alike. Overhead = peer steps/s / suite steps/s
-(target: < 1.2). Also measures MeltsPoint-v0's raw speed and the return gap between a task-aware scripted
-oracle and the best task-blind scripted policy.
+Each pair is stepped with the same pre-drawn uniform random actions through ``gym.make`` (same wrapper stack,
+the peer with the suite's time limit), resetting on termination/truncation. Suite and peer alternate over
+several rounds and the best round of each counts; time is this process's CPU time, so load from other
+processes on a shared machine hurts neither.
+Overhead = peer steps/s / suite steps/s (target: < 1.2). Also measures MeltsPoint-v0's raw speed and the
+return gap between a task-aware scripted oracle and the best task-blind scripted policy.
 
 Usage::
 
@@ -52,22 +53,25 @@ def steps_per_second(env: gym.Env, actions: np.ndarray, seed: int = 0) -> float:
     :param env: the env to step
     :param actions: actions to apply in order
     :param seed: reset seed
-    :return: environment steps per second, resets included
+    :return: environment steps per CPU second of this process, resets included
     """
     env.reset(seed=seed)
-    start = time.perf_counter()
+    # CPU time, not wall time: the machine is shared, and time spent preempted must not count (MuJoCo is single-threaded)
+    start = time.process_time()
     for action in actions:
         _, _, terminated, truncated, _ = env.step(action)
         if terminated or truncated:
             env.reset()
-    return len(actions) / (time.perf_counter() - start)
+    return len(actions) / (time.process_time() - start)
 
 
 def compare(suite_id: str, peer_id: str, n_steps: int, rounds: int) -> tuple[float, float]:
     """
     :return: best-round steps/s of the suite and of the peer
     """
-    suite, peer = gym.make(suite_id), gym.make(peer_id)
+    suite = gym.make(suite_id)
+    # same time limit for the peer, so both reset equally often
+    peer = gym.make(peer_id, max_episode_steps=suite.spec.max_episode_steps)
     actions = np.random.default_rng(0).uniform(-1, 1, (n_steps, *suite.action_space.shape)).astype(np.float32)
     best_suite = best_peer = 0.0
     for _ in range(rounds):
@@ -118,8 +122,8 @@ def point_gap_rows() -> list[tuple[str, np.ndarray]]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--steps", type=int, default=4000, help="steps per round and env")
-    parser.add_argument("--rounds", type=int, default=3, help="alternating rounds (best counts)")
+    parser.add_argument("--steps", type=int, default=2000, help="steps per round and env")
+    parser.add_argument("--rounds", type=int, default=6, help="alternating rounds (best counts)")
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "env_speed.md")
     args = parser.parse_args()
     warnings.filterwarnings("ignore")
@@ -132,8 +136,10 @@ def main() -> None:
         f"Machine: {platform.machine()}, {os.cpu_count()} CPU cores ({platform.processor() or 'cpu'}), "
         f"Python {platform.python_version()}, mujoco {mujoco.__version__}, gymnasium {gym.__version__}, "
         f"numpy {np.__version__}  ",
-        "Method: same random actions through `gym.make` for suite and peer, resets included, "
-        f"alternating rounds, best of {args.rounds}. Other processes shared the cores, so compare ratios, not absolutes.",
+        "Method: same random actions through `gym.make` for suite and peer (peer with the suite's time limit), "
+        "resets included, "
+        f"alternating rounds, best of {args.rounds}, steps per CPU second of the process (`time.process_time`). "
+        "Other processes shared the cores: compare ratios, not absolutes.",
         "",
         "| suite | steps/s | peer | peer steps/s | overhead (peer/suite) |",
         "| --- | ---: | --- | ---: | ---: |",
