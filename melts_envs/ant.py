@@ -10,7 +10,7 @@ from gymnasium import utils
 from gymnasium.envs.mujoco.ant_v5 import AntEnv
 from gymnasium.spaces import Box
 
-from melts_envs.mujoco_base import MujocoTaskMixin
+from melts_envs.mujoco_base import MujocoTaskMixin, check_reward_mode
 from melts_envs.tasks import BaseTask, TaskSet, select_base_tasks
 
 ANT_BASE_TASKS: tuple[BaseTask, ...] = (
@@ -44,6 +44,9 @@ class MeltsAntEnv(MujocoTaskMixin, AntEnv):
     :param n_train: train targets per base task
     :param n_test: test targets per base task (``n_train + n_test`` must be a multiple of 4)
     :param ctrl_cost_weight: control cost weight (reference: 0.05)
+    :param terminate_when_unhealthy: end the episode when the torso height leaves gymnasium's healthy range
+        (default ``False``, as the reference)
+    :param reward_mode: only ``"reference"`` (accepted so that every suite takes the kwarg)
     :param kwargs: passed to gymnasium's ``AntEnv`` (``render_mode``, ``terminate_when_unhealthy``, ...)
     """
 
@@ -56,8 +59,10 @@ class MeltsAntEnv(MujocoTaskMixin, AntEnv):
         n_test: int = 20,
         ctrl_cost_weight: float = 0.05,
         terminate_when_unhealthy: bool = False,
+        reward_mode: str = "reference",
         **kwargs: Any,
     ) -> None:
+        check_reward_mode(reward_mode, ("reference",))
         task_set = TaskSet(select_base_tasks(ANT_BASE_TASKS, base_tasks), n_train, n_test, task_seed)
         self._init_task_api(task_set, split)
         AntEnv.__init__(
@@ -77,6 +82,7 @@ class MeltsAntEnv(MujocoTaskMixin, AntEnv):
             n_test=n_test,
             ctrl_cost_weight=ctrl_cost_weight,
             terminate_when_unhealthy=terminate_when_unhealthy,
+            reward_mode=reward_mode,
             **kwargs,
         )
         self.observation_space = Box(low=-np.inf, high=np.inf, shape=(29,), dtype=np.float32)

@@ -270,10 +270,8 @@ class MeltsCheetahSeqEnv(MeltsCheetahEnv):
         )
 
     def _make_task_set(self, selected: tuple[BaseTask, ...], n_train: int, n_test: int, task_seed: int) -> TaskSet:
-        task_set = TaskSet(selected, n_train, n_test, task_seed)
         # paper: train = test = the 10 sampled variations per base task
-        task_set._splits["test"] = list(task_set._splits["train"])
-        return task_set
+        return TaskSet(selected, n_train, n_test, task_seed, test_is_train=True)
 
     @property
     def phase(self) -> int:

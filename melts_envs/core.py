@@ -8,6 +8,19 @@ import numpy as np
 
 from melts_envs.tasks import Task, TaskSet, check_split
 
+REWARD_MODES: tuple[str, ...] = ("reference", "paper")
+
+
+def check_reward_mode(reward_mode: str, allowed: tuple[str, ...] = REWARD_MODES) -> str:
+    """
+    :param reward_mode: the requested reward mode
+    :param allowed: the modes the suite offers
+    :return: ``reward_mode`` if allowed
+    """
+    if reward_mode not in allowed:
+        raise ValueError(f"Unknown reward_mode {reward_mode!r}; this suite offers {list(allowed)}")
+    return reward_mode
+
 
 class TaskEnvMixin:
     """

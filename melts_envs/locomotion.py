@@ -10,7 +10,7 @@ from gymnasium.envs.mujoco.hopper_v5 import HopperEnv
 from gymnasium.envs.mujoco.walker2d_v5 import Walker2dEnv
 from gymnasium.spaces import Box
 
-from melts_envs.mujoco_base import MujocoTaskMixin
+from melts_envs.mujoco_base import MujocoTaskMixin, check_reward_mode
 from melts_envs.tasks import BaseTask, TaskSet
 
 
@@ -92,6 +92,7 @@ _COMMON_DOC = """
     :param n_train: train targets
     :param n_test: test targets
     :param target_range: ``(low, high)`` of the target velocity
+    :param reward_mode: only ``"reference"`` (accepted so that every suite takes the kwarg)
     :param kwargs: passed to gymnasium's env class (``terminate_when_unhealthy``, ``render_mode``, ...)
 """
 
@@ -119,12 +120,21 @@ class MeltsHopperVelEnv(_TargetVelocityMixin, HopperEnv):
         n_train: int = 100,
         n_test: int = 30,
         target_range: tuple[float, float] = (0.0, 2.0),
+        reward_mode: str = "reference",
         **kwargs: Any,
     ) -> None:
+        check_reward_mode(reward_mode, ("reference",))
         self._init_task_api(TaskSet((velocity_base_task(target_range),), n_train, n_test, task_seed), split)
         HopperEnv.__init__(self, exclude_current_positions_from_observation=True, **kwargs)
         utils.EzPickle.__init__(
-            self, split=split, task_seed=task_seed, n_train=n_train, n_test=n_test, target_range=target_range, **kwargs
+            self,
+            split=split,
+            task_seed=task_seed,
+            n_train=n_train,
+            n_test=n_test,
+            target_range=target_range,
+            reward_mode=reward_mode,
+            **kwargs,
         )
         self._setup_velocity_suite()
 
@@ -150,11 +160,20 @@ class MeltsWalkerVelEnv(_TargetVelocityMixin, Walker2dEnv):
         n_train: int = 100,
         n_test: int = 30,
         target_range: tuple[float, float] = (0.0, 2.0),
+        reward_mode: str = "reference",
         **kwargs: Any,
     ) -> None:
+        check_reward_mode(reward_mode, ("reference",))
         self._init_task_api(TaskSet((velocity_base_task(target_range),), n_train, n_test, task_seed), split)
         Walker2dEnv.__init__(self, exclude_current_positions_from_observation=True, **kwargs)
         utils.EzPickle.__init__(
-            self, split=split, task_seed=task_seed, n_train=n_train, n_test=n_test, target_range=target_range, **kwargs
+            self,
+            split=split,
+            task_seed=task_seed,
+            n_train=n_train,
+            n_test=n_test,
+            target_range=target_range,
+            reward_mode=reward_mode,
+            **kwargs,
         )
         self._setup_velocity_suite()

@@ -6,7 +6,9 @@ from typing import Any
 
 import numpy as np
 
-from melts_envs.core import TaskEnvMixin
+from melts_envs.core import TaskEnvMixin, check_reward_mode
+
+__all__ = ["BASE_TASK_COLORS", "MujocoTaskMixin", "check_reward_mode"]
 
 #: RGB colours by base task id, for ``render()``; the first 8 are the reference's Half-Cheetah 8-Task colours
 #: in the c8 order (run forward red, run backward green, ...), later ones cycle.
@@ -20,19 +22,6 @@ BASE_TASK_COLORS: tuple[tuple[float, float, float], ...] = (
     (0.5, 0.5, 0.0),
     (0.5, 0.5, 0.5),
 )
-
-REWARD_MODES: tuple[str, ...] = ("reference", "paper")
-
-
-def check_reward_mode(reward_mode: str, allowed: tuple[str, ...] = REWARD_MODES) -> str:
-    """
-    :param reward_mode: the requested reward mode
-    :param allowed: the modes the suite offers
-    :return: ``reward_mode`` if allowed
-    """
-    if reward_mode not in allowed:
-        raise ValueError(f"Unknown reward_mode {reward_mode!r}; this suite offers {list(allowed)}")
-    return reward_mode
 
 
 class MujocoTaskMixin(TaskEnvMixin):

@@ -10,7 +10,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from melts_envs.core import TaskEnvMixin
+from melts_envs.core import TaskEnvMixin, check_reward_mode
 from melts_envs.tasks import BaseTask, Task, TaskSet, select_base_tasks
 
 POINT_BASE_TASKS: tuple[BaseTask, ...] = (
@@ -47,6 +47,7 @@ class MeltsPointEnv(TaskEnvMixin, gym.Env[np.ndarray, np.ndarray]):
     :param lag: first-order velocity lag in ``[0, 1)``
     :param arena: half side of the square the point is kept in
     :param ctrl_cost_weight: weight of the control cost
+    :param reward_mode: only ``"reference"`` (accepted so that every suite takes the kwarg)
     :param render_mode: only ``"rgb_array"`` (a small top-down picture, coloured by base task)
     """
 
@@ -65,8 +66,10 @@ class MeltsPointEnv(TaskEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         lag: float = 0.7,
         arena: float = 5.0,
         ctrl_cost_weight: float = 0.01,
+        reward_mode: str = "reference",
         render_mode: str | None = None,
     ) -> None:
+        check_reward_mode(reward_mode, ("reference",))
         if not 0.0 <= lag < 1.0:
             raise ValueError(f"lag must be in [0, 1), got {lag}")
         if dt <= 0 or arena <= 0:

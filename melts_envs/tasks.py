@@ -155,12 +155,15 @@ class TaskSet:
     :param n_train: train targets per base task
     :param n_test: test targets per base task
     :param task_seed: seed of the split (any non-negative int); the same seed gives the same split in every process
+    :param test_is_train: make the test split the train split (for protocols that evaluate on the training
+        variations); the ``n_test`` held-out targets are still generated, so the train targets stay the same
     """
 
     base_tasks: tuple[BaseTask, ...]
     n_train: int
     n_test: int
     task_seed: int = 0
+    test_is_train: bool = False
     _splits: dict[str, list[Task]] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -180,7 +183,7 @@ class TaskSet:
             targets = base.sample_targets(self.n_train + self.n_test, _base_task_rng(self.task_seed, base.name))
             train += [Task(base.name, base_task_id, t) for t in targets[: self.n_train]]
             test += [Task(base.name, base_task_id, t) for t in targets[self.n_train :]]
-        self._splits = {"train": train, "test": test}
+        self._splits = {"train": train, "test": list(train) if self.test_is_train else test}
 
     @property
     def names(self) -> tuple[str, ...]:

@@ -174,6 +174,16 @@ def test_paper_mode_only_for_table_ii_tasks():
         gym.make("MeltsCheetah8-v0", reward_mode="normalised")
 
 
+@pytest.mark.parametrize("env_id", melts_envs.STATIONARY_IDS)
+def test_every_suite_takes_reward_mode(env_id):
+    assert gym.make(env_id, reward_mode="reference").unwrapped.tasks("train")
+    if env_id in ("MeltsCheetah8-v0", "MeltsCheetahGoal2-v0", "MeltsCheetah4Seq-v0"):
+        assert gym.make(env_id, reward_mode="paper").unwrapped.reward_mode == "paper"
+    else:
+        with pytest.raises(ValueError, match="reward_mode"):
+            gym.make(env_id, reward_mode="paper")
+
+
 def test_cheetah8_grid_and_ids_follow_c8():
     env = gym.make("MeltsCheetah8-v0").unwrapped
     assert env.base_tasks == (
