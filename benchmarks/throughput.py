@@ -1,0 +1,256 @@
+"""Throughput of SACMelts against SB3's SAC in the same run, on MeltsCheetah8-v0.
+
+One reference-shaped epoch, scaled down with the reference's ratios (per 16,000 env steps: 2,048 SAC steps of 256
+and 128 task-inference steps of 4,096), for SACMelts (REFERENCE preset, and CPU_SIZED) and for SB3 SAC at the same
+net size and batch doing the same env steps and SAC steps. Prints and writes ``benchmarks/results/throughput.md``:
+the time split (collection, task-inference steps, DPMM fits, SAC steps) with shares, the cost of one SAC step
+against SB3's plus the no-grad GRU pass over the windows of s and s', the collection cost per env step, and the
+FLOP count and GFLOP/s of one task-inference step.
+
+    python benchmarks/throughput.py            # 1/16 of an epoch: 1,000 env steps, 128 SAC steps, 8 task-inference steps
+    python benchmarks/throughput.py --scale 32 --threads 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import os
+import platform
+import statistics
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch as th
+
+import melts_envs  # noqa: F401
+from sb3_melts import SACMelts
+from sb3_melts.melts.presets import CPU_SIZED, REFERENCE
+from sb3_melts.task_inference.model import TaskInferenceModel
+from stable_baselines3 import SAC
+
+ENV_ID = "MeltsCheetah8-v0"
+RESULTS = Path(__file__).parent / "results" / "throughput.md"
+
+
+def timed_train(model: Any) -> dict[str, float]:
+    """Wrap model.train to accumulate its wall time."""
+    record = {"train": 0.0, "calls": 0}
+    original = model.train
+
+    def train(gradient_steps: int, batch_size: int) -> None:
+        start = time.perf_counter()
+        original(gradient_steps=gradient_steps, batch_size=batch_size)
+        record["train"] += time.perf_counter() - start
+        record["calls"] += 1
+
+    model.train = train
+    return record
+
+
+def collection_time(model: Any, steps: int) -> float:
+    """Seconds per env step of learn() with no gradient steps: predict, env step, buffer add, callbacks."""
+    gradient_steps = model.gradient_steps
+    model.gradient_steps = 0
+    start = time.perf_counter()
+    model.learn(steps, reset_num_timesteps=False)
+    elapsed = time.perf_counter() - start
+    model.gradient_steps = gradient_steps
+    return elapsed / steps
+
+
+def epoch(model: Any, env_steps: int) -> dict[str, float]:
+    """One scaled epoch: env_steps of collection, then one train() call."""
+    record = timed_train(model)
+    if hasattr(model, "timings"):
+        model.timings.clear()
+    start = time.perf_counter()
+    model.learn(env_steps, reset_num_timesteps=False)
+    total = time.perf_counter() - start
+    out = {"total": total, "train": record["train"], "collection": total - record["train"]}
+    if hasattr(model, "timings"):
+        out.update(model.timings)
+    return out
+
+
+def gru_pass_time(model: SACMelts, batch: int, repeats: int = 5) -> float:
+    """Median no-grad time of one batched GRU pass over 2 * batch windows of context_size rows (s and s')."""
+    ti = model.policy.task_inference
+    x = th.randn(2 * batch, model.context_size, ti.row_dim)
+    mask = th.ones(2 * batch, model.context_size)
+    times = []
+    with th.no_grad():
+        ti.encode(x, mask)
+        for _ in range(repeats):
+            start = time.perf_counter()
+            ti.encode(x, mask)
+            times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def task_inference_flops(ti: TaskInferenceModel, batch: int, n_w: int, length: int) -> float:
+    """FLOPs (multiply-add = 2) of one task-inference step: forward of encoder and decoders, backward = 2x forward."""
+    h, r = ti.hidden_dim, ti.row_dim
+    gru = 2 * batch * n_w * 3 * h * (r + h)
+    heads = 2 * batch * h * 2 * ti.latent_dim
+
+    def decoder(dec: Any) -> int:
+        first = dec.input_sa
+        flops = 2 * batch * length * first.in_features * first.out_features + 2 * batch * ti.latent_dim * first.out_features
+        for layer in dec.body:
+            if isinstance(layer, th.nn.Linear):
+                flops += 2 * batch * length * layer.in_features * layer.out_features
+        return flops
+
+    forward = gru + heads + decoder(ti.state_decoder) + decoder(ti.reward_decoder)
+    return 3.0 * forward
+
+
+def matmul_gflops(n: int = 1024, repeats: int = 5) -> float:
+    a, b = th.randn(n, n), th.randn(n, n)
+    a @ b
+    start = time.perf_counter()
+    for _ in range(repeats):
+        a @ b
+    return 2 * n**3 * repeats / (time.perf_counter() - start) / 1e9
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--scale", type=int, default=16, help="fraction 1/scale of a 16,000-step epoch")
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--collection-steps", type=int, default=2000)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--no-write", action="store_true")
+    args = parser.parse_args()
+    th.set_num_threads(args.threads)
+
+    env_steps = 16_000 // args.scale
+    sac_steps = 2048 // args.scale
+    common = dict(buffer_size=100_000, learning_starts=0, seed=args.seed, device="cpu", verbose=0)
+    rows, report = [], {}
+    for name, preset in (("REFERENCE", REFERENCE), ("CPU_SIZED", CPU_SIZED)):
+        kwargs = {**preset, **common, "train_freq": (env_steps, "step"), "gradient_steps": sac_steps}
+        kwargs["task_inference_ratio"] = preset["task_inference_ratio"]
+        melts = SACMelts("MlpPolicy", ENV_ID, **kwargs)
+        sac = SAC(
+            "MlpPolicy",
+            ENV_ID,
+            **common,
+            batch_size=kwargs["batch_size"],
+            train_freq=(env_steps, "step"),
+            gradient_steps=sac_steps,
+            ent_coef=kwargs["ent_coef"],
+            policy_kwargs=kwargs["policy_kwargs"],
+        )
+        # collection only (also fills the buffers past the task-inference batch), same steps for both
+        coll_melts = collection_time(melts, args.collection_steps)
+        coll_sac = collection_time(sac, args.collection_steps)
+        t_melts = epoch(melts, env_steps)
+        t_sac = epoch(sac, env_steps)
+        n_ti = int(sac_steps * kwargs["task_inference_ratio"])
+        gru = gru_pass_time(melts, kwargs["batch_size"])
+        ti = melts.policy.task_inference
+        length = melts.replay_buffer.max_episode_length if kwargs["reconstruction"] == "episode" else melts.context_size + 1
+        flops = task_inference_flops(ti, kwargs["task_inference_batch_size"], melts.context_size, length)
+        ti_step = t_melts.get("task_inference", 0.0) / max(n_ti, 1)
+        sac_step_melts = t_melts["sac"] / sac_steps
+        sac_step_sb3 = t_sac["train"] / sac_steps
+        report[name] = dict(
+            coll_melts=coll_melts,
+            coll_sac=coll_sac,
+            t_melts=t_melts,
+            t_sac=t_sac,
+            n_ti=n_ti,
+            gru=gru,
+            flops=flops,
+            ti_step=ti_step,
+            sac_step_melts=sac_step_melts,
+            sac_step_sb3=sac_step_sb3,
+            context=t_melts.get("sac_context", 0.0) / sac_steps,
+            hidden=ti.hidden_dim,
+            ti_batch=kwargs["task_inference_batch_size"],
+            length=length,
+        )
+        r = report[name]
+        print(f"== {name} (GRU {ti.hidden_dim}, task-inference batch {r['ti_batch']} x {length} target rows)")
+        print(f"epoch 1/{args.scale}: {env_steps} env steps, {sac_steps} SAC steps, {n_ti} task-inference steps")
+        print(f"  SACMelts {t_melts['total']:.2f} s, SB3 SAC {t_sac['total']:.2f} s, ratio {t_melts['total'] / t_sac['total']:.1f}x")
+        for part in ("collection", "task_inference", "prior_fit", "sac"):
+            print(f"    {part:15s} {t_melts.get(part, 0.0):8.3f} s  {100 * t_melts.get(part, 0.0) / t_melts['total']:5.1f} %")
+        budget = sac_step_sb3 + 1.2 * gru
+        print(
+            f"  SAC step: SACMelts {1e3 * sac_step_melts:.1f} ms (of which z, z' {1e3 * r['context']:.1f} ms), "
+            f"SB3 {1e3 * sac_step_sb3:.1f} ms, GRU pass over 2x{kwargs['batch_size']} windows {1e3 * gru:.1f} ms; "
+            f"target <= {1e3 * budget:.1f} ms: {'met' if sac_step_melts <= budget else 'MISSED'}"
+        )
+        print(
+            f"  collection per env step: SACMelts {1e3 * coll_melts:.3f} ms, SB3 {1e3 * coll_sac:.3f} ms, "
+            f"ratio {coll_melts / coll_sac:.2f} (target <= 1.5)"
+        )
+        print(f"  task-inference step: {ti_step:.3f} s, {flops / 1e9:.1f} GFLOP, {flops / max(ti_step, 1e-9) / 1e9:.1f} GFLOP/s")
+        rows.append(name)
+    peak = matmul_gflops()
+    print(f"fp32 matmul 1024^3 on {args.threads} thread(s): {peak:.1f} GFLOP/s")
+    if not args.no_write:
+        write_results(args, env_steps, sac_steps, report, peak)
+
+
+def write_results(args: argparse.Namespace, env_steps: int, sac_steps: int, report: dict, peak: float) -> None:
+    lines = [
+        "# Throughput: SACMelts vs SB3 SAC (same run)",
+        "",
+        f"Command: `python benchmarks/throughput.py --scale {args.scale} --threads {args.threads}`  ",
+        f"Date: {datetime.datetime.now().isoformat(timespec='minutes')}  ",
+        f"Machine: {platform.machine()}, {os.cpu_count()} CPU cores (shared with other jobs), torch {th.__version__}, "
+        f"{args.threads} torch thread(s); fp32 matmul peak measured in the run: {peak:.0f} GFLOP/s  ",
+        f"Env: {ENV_ID}. Epoch 1/{args.scale} of the reference: {env_steps} env steps, {sac_steps} SAC steps "
+        "(batch 256), task-inference steps at the preset's ratio. SB3 SAC: same net, batch, env steps and SAC steps.",
+        "",
+        "| preset | SACMelts epoch (s) | SB3 SAC epoch (s) | ratio | collection | task inference | DPMM | SAC steps |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for name, r in report.items():
+        t = r["t_melts"]
+        shares = " | ".join(
+            f"{t.get(p, 0.0):.2f} s ({100 * t.get(p, 0.0) / t['total']:.0f} %)" for p in ("collection", "task_inference", "prior_fit", "sac")
+        )
+        lines.append(f"| {name} | {t['total']:.2f} | {r['t_sac']['total']:.2f} | {t['total'] / r['t_sac']['total']:.1f}x | {shares} |")
+    lines += [
+        "",
+        "| preset | SAC step SACMelts (ms) | of which z, z' (ms) | SB3 SAC step (ms) | GRU pass, 2 x 256 windows (ms) | "
+        "target SB3 + 1.2 GRU (ms) | collection / env step SACMelts vs SB3 (ms) | ratio (target <= 1.5) |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for name, r in report.items():
+        budget = r["sac_step_sb3"] + 1.2 * r["gru"]
+        lines.append(
+            f"| {name} (GRU {r['hidden']}) | {1e3 * r['sac_step_melts']:.1f} | {1e3 * r['context']:.1f} | {1e3 * r['sac_step_sb3']:.1f} | "
+            f"{1e3 * r['gru']:.1f} | {1e3 * budget:.1f} ({'met' if r['sac_step_melts'] <= budget else 'missed'}) | "
+            f"{1e3 * r['coll_melts']:.3f} vs {1e3 * r['coll_sac']:.3f} | {r['coll_melts'] / r['coll_sac']:.2f} |"
+        )
+    lines += [
+        "",
+        "| preset | task-inference batch | target rows per window | step (s) | GFLOP per step | GFLOP/s |",
+        "| --- | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for name, r in report.items():
+        lines.append(
+            f"| {name} | {r['ti_batch']} | {r['length']} | {r['ti_step']:.3f} | {r['flops'] / 1e9:.1f} | "
+            f"{r['flops'] / max(r['ti_step'], 1e-9) / 1e9:.1f} |"
+        )
+    lines += [
+        "",
+        "FLOPs count multiply-adds as 2 over the GRU (input and recurrent matmuls), the posterior heads and both decoders "
+        "on every target row (padding included), forward plus backward (= 3x forward); elementwise work is not counted.",
+        "",
+    ]
+    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    RESULTS.write_text("\n".join(lines))
+    print(f"wrote {RESULTS}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,82 @@
+"""Constructor kwargs of :class:`~sb3_melts.SACMelts` for the reference setting and for a 2-core CPU.
+
+Use them as ``SACMelts("MlpPolicy", env, **REFERENCE, prior="dpmm")``; any kwarg can be overridden after the
+``**``. ``train.py`` configs read them by name.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+#: The authors' c8 configuration (``configs/c8/c8-{dpmm,gauss}.json`` and the code's defaults), in SB3 terms.
+#: One "epoch" of the reference is one ``train()`` call here: 16,000 env steps (80 tasks x 200 steps), then
+#: 128 task-inference steps of 4,096 windows reconstructing whole episodes, then 2,048 SAC steps of 256.
+#: The reference collects its first 16,000 steps with the untrained policy; SB3's ``learning_starts`` uses uniform
+#: random actions instead. The DPMM (``prior="dpmm"``) is first fitted at epoch 100 and refitted once per epoch
+#: on the 4,096 latents of the last task-inference step. At these sizes one task-inference step costs about 10 s
+#: on 2 CPU cores: this is a GPU setting.
+REFERENCE: dict[str, Any] = dict(
+    context_size=16,
+    latent_dim=8,
+    encoder_hidden_dim=None,  # 5 * (2 * obs_dim + action_dim + 1): 235 on MeltsCheetah8-v0
+    learning_rate=3e-4,
+    task_inference_lr=3e-4,
+    buffer_size=10_000_000,
+    learning_starts=16_000,
+    batch_size=256,
+    tau=0.005,
+    gamma=0.99,
+    train_freq=(16_000, "step"),
+    gradient_steps=2048,
+    task_inference_batch_size=4096,
+    task_inference_ratio=128 / 2048,
+    reconstruction="episode",
+    state_loss_weight=1 / 3,
+    reward_loss_weight=1 / 3,
+    kl_weight=5e-4,
+    recency="linear",
+    ent_coef=0.2,
+    sac_context="sample",
+    next_context="same",
+    prior_fit_start=100 * 16_000,
+    prior_fit_interval=16_000,
+    prior_fit_n_latents=4096,
+    policy_kwargs=dict(net_arch=[300, 300, 300]),
+)
+
+#: A setting for short runs on a 2-core CPU (the README's main job): the reference's network shapes where they
+#: are cheap, and smaller where the reference is GPU-sized. Task-inference batches of 256 windows that reconstruct
+#: their own transitions (about 100x less decoder work than 4,096 whole episodes), a GRU of 128, SAC nets of
+#: [256, 256], twice the reference's update-to-data ratio (0.256 SAC steps per env step; one task-inference step
+#: per 8 SAC steps) and a DPMM that starts after 20,000 steps and refits every 10,000. Not tuned for returns:
+#: chosen for CPU time per env step.
+CPU_SIZED: dict[str, Any] = dict(
+    context_size=16,
+    latent_dim=8,
+    encoder_hidden_dim=128,
+    learning_rate=3e-4,
+    task_inference_lr=3e-4,
+    buffer_size=300_000,
+    learning_starts=2000,
+    batch_size=256,
+    tau=0.005,
+    gamma=0.99,
+    train_freq=(1000, "step"),
+    gradient_steps=256,
+    task_inference_batch_size=256,
+    task_inference_ratio=1 / 8,
+    reconstruction="window",
+    state_loss_weight=1 / 3,
+    reward_loss_weight=1 / 3,
+    kl_weight=5e-4,
+    recency="linear",
+    ent_coef=0.2,
+    sac_context="sample",
+    next_context="shifted",
+    prior_fit_start=20_000,
+    prior_fit_interval=10_000,
+    prior_fit_n_latents=4096,
+    policy_kwargs=dict(net_arch=[256, 256]),
+)
+
+__all__ = ["CPU_SIZED", "REFERENCE"]
