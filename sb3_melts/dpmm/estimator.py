@@ -287,8 +287,10 @@ class DPMM:
             self._prior = make_prior(d, self.sF, self.kappa0, self.nu0, self.ecov_mat, X)
             self.n_features_in_ = d
             self._next_uid = 0
-            self._fail_size = {}
         assert self._prior is not None
+        # Failure records (component uid -> its size when its birth failed) live for one fit: the data change between
+        # fits. bnpy keeps them per batch; per component is cheaper and, with the size-change rule, as effective.
+        self._fail_size = {}
         n_batches = min(int(self.n_batches), n)
         if n_batches < self.n_batches:
             warnings.warn(
@@ -365,7 +367,6 @@ class DPMM:
         self.elbo_ = float(state.L)
         self.elbo_trace_ = [float(v) for v in trace]
         self.n_fits_ += 1
-        self._fail_size = {u: s for u, s in self._fail_size.items() if u in set(self._uids.tolist())}
         self._set_public_attributes()
 
     def _set_public_attributes(self) -> None:
@@ -456,8 +457,6 @@ class DPMM:
             entropy=self._stats[3].copy(),
             uids=self._uids.copy(),
             next_uid=int(self._next_uid),
-            fail_uids=np.array(list(self._fail_size.keys()), dtype=np.int64),
-            fail_sizes=np.array(list(self._fail_size.values()), dtype=np.float64),
             elbo=float(self.elbo_),
             elbo_trace=np.asarray(self.elbo_trace_, dtype=np.float64),
             n_fits=int(self.n_fits_),
@@ -510,10 +509,6 @@ class DPMM:
         self._stats = (counts.copy(), sx.copy(), sxx.copy(), ent.copy())
         self._uids = np.asarray(state["uids"], dtype=np.int64).copy()
         self._next_uid = int(state.get("next_uid", int(self._uids.max()) + 1))
-        self._fail_size = dict(
-            zip(np.asarray(state.get("fail_uids", []), dtype=np.int64).tolist(),
-                np.asarray(state.get("fail_sizes", []), dtype=np.float64).tolist())
-        )  # fmt: skip
         self._post = global_step(self._prior, float(self.gamma0), counts, sx, sxx)
         self.elbo_ = float(state.get("elbo", np.nan))
         self.elbo_trace_ = [float(v) for v in np.asarray(state.get("elbo_trace", []), dtype=np.float64)]

@@ -13,11 +13,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from sb3_melts.dpmm.elbo import (
+    LOG_2PI,
     NormalGammaPrior,
     elbo_alloc,
     expected_log_pi,
     expected_loglik,
     global_step,
+    log_normalizer,
     normalize_log_rows,
     pair_merge_data_gain,
 )
@@ -180,44 +182,52 @@ def try_birth(state: MemoState, k: int, b: int, cfg: BirthSettings, rng: np.rand
     rem_Sxx = np.maximum(state.Sxx[k] - rA @ X2A, 0.0)
     h_atoms = -np.sum(rA * np.log(np.maximum(rA, 1e-300)))
     rem_H = max(state.H[k] - h_atoms, 0.0)
-    # Scale the batch statistics up to the whole target so the first restricted step sees sensible weights.
+    # The intermediate extension steps run on a random subset of the target's points (its statistics scaled up to the
+    # whole target); the last step runs on all of them, so the proposal that is judged is exact.
+    n_sub = 4 * cfg.max_seed_points
+    sub = rng.choice(atoms.size, n_sub, replace=False) if atoms.size > n_sub else np.arange(atoms.size)
+    XS, X2S, rS = XA[sub], X2A[sub], rA[sub]
     frac = max(rA.sum(), 1e-12) / max(w.sum(), 1e-12)
     stats = (stats[0] * frac, stats[1] * frac, stats[2] * frac)
-    RA = None
-    for _ in range(max(cfg.extend_steps, 1)):
+    frac_sub = max(rA.sum(), 1e-12) / max(rS.sum(), 1e-12)
+    for _ in range(cfg.extend_steps - 1):
+        keep = stats[0] >= cfg.min_size
+        if keep.sum() < 2:
+            return 0
+        stats = tuple(s[keep] for s in stats)
+        RS, _ = _restricted_resp(XS, X2S, rS, prior, gamma0, *stats)
+        stats = tuple(s * frac_sub for s in _weighted_stats(RS, XS, X2S))
+    while True:
+        keep = stats[0] >= cfg.min_size
+        if keep.sum() < 2:
+            return 0
+        stats = tuple(s[keep] for s in stats)
         RA, log_S = _restricted_resp(XA, X2A, rA, prior, gamma0, *stats)
         stats = _weighted_stats(RA, XA, X2A)
-        keep = stats[0] >= cfg.min_size
-        while not keep.all():
-            if keep.sum() < 2:
-                return 0
-            stats = tuple(s[keep] for s in stats)
-            RA, log_S = _restricted_resp(XA, X2A, rA, prior, gamma0, *stats)
-            stats = _weighted_stats(RA, XA, X2A)
-            keep = stats[0] >= cfg.min_size
-    assert RA is not None
+        if np.all(stats[0] >= cfg.min_size):
+            break
     J = RA.shape[1]
-    if J < 2:
-        return 0
     H_new = -np.sum(RA * (np.log(rA)[:, None] + log_S), axis=0)
 
     others = np.delete(np.arange(state.n_components), k)
     rem = (rem_N, rem_Sx, rem_Sxx, rem_H)
+
+    # L_data and L_entropy are sums over components: the rows kept from the current state contribute constants.
+    post_o = state.post
+    c_o = log_normalizer(post_o.nu[others], post_o.beta[others], post_o.kappa[others])
+    c0 = float(log_normalizer(np.array([prior.nu]), prior.beta[None, :], np.array([prior.kappa]))[0])
+    const = float(np.sum(c0 - c_o) - 0.5 * prior.dim * LOG_2PI * np.sum(state.N[others]) + np.sum(state.H[others]))
+    N_others = state.N[others]
 
     def proposal(st: tuple[np.ndarray, ...]) -> float:
         Nn, Sxn, Sxxn, Hn = (s.copy() for s in st)
         j_rem = int(np.argmax(Nn))
         for arr, r_ in zip((Nn, Sxn, Sxxn, Hn), rem):
             arr[j_rem] += r_
-        N_all = np.concatenate((state.N[others], Nn))
-        order = np.argsort(-N_all, kind="stable")
-        L, _ = state.elbo_of(
-            N_all[order],
-            np.concatenate((state.Sx[others], Sxn))[order],
-            np.concatenate((state.Sxx[others], Sxxn))[order],
-            np.concatenate((state.H[others], Hn))[order],
-        )
-        return L
+        post_n = global_step(prior, gamma0, Nn, Sxn, Sxxn)
+        data_n = np.sum(c0 - log_normalizer(post_n.nu, post_n.beta, post_n.kappa)) - 0.5 * prior.dim * LOG_2PI * np.sum(Nn)
+        N_all = np.concatenate((N_others, Nn))
+        return const + float(data_n) + float(np.sum(Hn)) + float(elbo_alloc(-np.sort(-N_all), gamma0))
 
     st = (*_weighted_stats(RA, XA, X2A), H_new)
     L_prop = proposal(st)
@@ -226,12 +236,14 @@ def try_birth(state: MemoState, k: int, b: int, cfg: BirthSettings, rng: np.rand
         best_L, best = L_prop, None
         for i in range(J):
             for j in range(i + 1, J):
-                merged = RA[:, i] + RA[:, j]
-                h_ij = -np.sum(merged * np.log(np.maximum(merged, 1e-300)))
                 st_m = tuple(np.delete(s, j, axis=0) for s in st)
                 for s_m, s in zip(st_m, st):
                     s_m[i] = s[i] + s[j]
-                st_m[3][i] = h_ij
+                # merging never raises the entropy: with H_i + H_j kept this is an upper bound of the merged ELBO
+                if not proposal(st_m) > best_L:
+                    continue
+                merged = RA[:, i] + RA[:, j]
+                st_m[3][i] = -np.sum(merged * np.log(np.maximum(merged, 1e-300)))
                 L_m = proposal(st_m)
                 if L_m > best_L:
                     best_L, best = L_m, (i, j, st_m)
