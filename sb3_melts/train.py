@@ -68,6 +68,7 @@ CONFIG_KEYS = {
     "latent_points": int,
     "latent_skip": int,
     "log_interval": int,
+    "num_threads": int,
     "verbose": int,
     "description": str,
 }
@@ -98,6 +99,7 @@ class Experiment:
     latent_points: int = 800
     latent_skip: int = -1
     log_interval: int = -1
+    num_threads: int = -1
     verbose: int = 1
     progress: bool = False
     ignored: dict[str, Any] = field(default_factory=dict)
@@ -162,6 +164,9 @@ def make_parser() -> argparse.ArgumentParser:
     parser.add_argument("--ray", action="store_true", default=False, help="run the seeds as Ray Tune trials")
     parser.add_argument("--ray-address", type=str, default=None, help="address of a running Ray cluster (implies --ray)")
     parser.add_argument("--log-interval", type=int, default=None, help="episodes between training log dumps (-1: default)")
+    parser.add_argument(
+        "--num-threads", type=int, default=None, help="torch threads (-1: torch's default; 1 is fastest on a busy 2-core box)"
+    )
     parser.add_argument("--verbose", type=int, default=None, help="verbosity, 0 or 1 [1]")
     return parser
 
@@ -329,6 +334,7 @@ def build_experiments(argv: list[str] | None = None) -> tuple[list[Experiment], 
         "latent_points": pick("latent_points", 800),
         "latent_skip": pick("latent_skip", -1),
         "log_interval": pick("log_interval", -1),
+        "num_threads": pick("num_threads", -1),
         "verbose": pick("verbose", 1),
     }
     for name, minimum in (("eval_episodes", 1), ("few_shot", 0), ("n_envs", 1), ("video", 0), ("latent_points", 0)):
@@ -425,10 +431,19 @@ def next_run_dir(log_folder: str, algo: str, env_id: str) -> str:
     return path
 
 
+def melts_context_size(exp: Experiment) -> int | None:
+    """The context window of a SACMelts experiment (its kwarg or the constructor's default); None for SAC."""
+    if exp.algo not in ("melts_dpmm", "melts_gauss"):
+        return None
+    if "context_size" in exp.hyperparams:
+        return int(exp.hyperparams["context_size"])
+    return int(constructor_parameters(algo_class(exp.algo))["context_size"].default)
+
+
 def make_env(exp: Experiment, split: str = "train", render_mode: str | None = None, context_size: int | None = None) -> gym.Env:
     """
-    One env of the experiment, wrapped as the algorithm needs it (the oracle's task features; for SACMelts the
-    context window is added by the model for training envs and here, with ``context_size``, for eval envs).
+    One env of the experiment, wrapped as the algorithm needs it: the oracle's task features for ``sac_oracle``,
+    the context window (``ContextObservation``) for SACMelts when ``context_size`` is given.
     """
     kwargs = dict(exp.env_kwargs)
     if split == "test":
@@ -464,7 +479,7 @@ class _EnvFactory:
         self.exp = exp
 
     def __call__(self) -> gym.Env:
-        return make_env(self.exp)
+        return make_env(self.exp, context_size=melts_context_size(self.exp))
 
 
 def _context_size(model: Any) -> int | None:
@@ -542,7 +557,8 @@ def run_experiment(
     from sb3_melts.common import checkpoint as ckpt
     from sb3_melts.common.callbacks import MetaEvalCallback, dpmm_n_components, format_return_table, write_return_table
 
-    th.set_num_threads(max(1, int(os.environ.get("SB3_MELTS_THREADS", th.get_num_threads()))))
+    if exp.num_threads > 0:
+        th.set_num_threads(exp.num_threads)
     cls = algo_class(exp.algo)
     env = make_train_env(exp)
     extra: dict[str, Any] = {}

@@ -126,6 +126,66 @@ def run_episode(
     return result, state
 
 
+def run_episodes_batched(
+    model: Any,
+    envs: list[gym.Env],
+    tasks: list[Any],
+    seeds: list[int],
+    deterministic: bool = True,
+    keep_observations: bool = False,
+) -> list[EpisodeResult]:
+    """
+    Roll out one episode per task, ``len(envs)`` of them in lock-step with one batched ``predict`` per step.
+
+    For SB3 models, whose ``predict`` takes a batch of observations and keeps no state; each episode sees exactly
+    what :func:`run_episode` would show it (same reset seed, same task), only the forward passes are shared.
+
+    :param model: an SB3 model (batched, stateless ``predict``)
+    :param envs: independent copies of the evaluation env
+    :param tasks: the tasks, one episode each
+    :param seeds: reset seed per task
+    :return: one :class:`EpisodeResult` per task, in order
+    """
+    results: list[EpisodeResult] = []
+    for chunk in range(0, len(tasks), len(envs)):
+        chunk_tasks, chunk_seeds = tasks[chunk : chunk + len(envs)], seeds[chunk : chunk + len(envs)]
+        n = len(chunk_tasks)
+        obs = [envs[k].reset(seed=chunk_seeds[k], options={"task": chunk_tasks[k]})[0] for k in range(n)]
+        rewards: list[list[float]] = [[] for _ in range(n)]
+        base_ids: list[list[int]] = [[] for _ in range(n)]
+        switches: list[list[int]] = [[] for _ in range(n)]
+        observations: list[list[np.ndarray]] = [[] for _ in range(n)]
+        active = list(range(n))
+        while active:
+            batch = np.stack([np.asarray(obs[k]) for k in active])
+            if keep_observations:
+                for k in active:
+                    observations[k].append(np.asarray(obs[k]).copy())
+            actions, _ = model.predict(batch, deterministic=deterministic)
+            still = []
+            for row, k in enumerate(active):
+                obs[k], reward, terminated, truncated, info = envs[k].step(actions[row])
+                if info.get("task_switched", False):
+                    switches[k].append(len(rewards[k]))
+                rewards[k].append(float(reward))
+                base_ids[k].append(int(info.get("base_task_id", -1)))
+                if not (terminated or truncated):
+                    still.append(k)
+            active = still
+        for k in range(n):
+            results.append(
+                EpisodeResult(
+                    episode_return=float(np.sum(rewards[k])),
+                    length=len(rewards[k]),
+                    rewards=np.asarray(rewards[k]),
+                    base_task_ids=np.asarray(base_ids[k], dtype=np.int64),
+                    switch_steps=switches[k],
+                    observations=np.stack(observations[k]) if keep_observations and observations[k] else None,
+                )
+            )
+    return results
+
+
 @dataclass
 class MetaEvalResult:
     """The numbers of one meta-evaluation (see :func:`evaluate_tasks`)."""
@@ -159,7 +219,9 @@ def _infer_task(model: Any, observations: np.ndarray) -> tuple[np.ndarray | None
     if infer is None or observations.size == 0:
         return None, None
     out = infer(observations)
-    if isinstance(out, dict):
+    if hasattr(out, "mean") and hasattr(out, "cluster") and not isinstance(out, np.ndarray):  # SACMelts' InferredTask
+        mean, cluster = out.mean, out.cluster
+    elif isinstance(out, dict):
         mean = out.get("mean", out.get("latent", out.get("mu")))
         cluster = out.get("cluster")
     elif isinstance(out, tuple):
@@ -184,6 +246,7 @@ def evaluate_tasks(
     recovery_fraction: float = 0.9,
     latent_points: int = 800,
     latent_skip: int = 0,
+    parallel_envs: list[gym.Env] | None = None,
 ) -> MetaEvalResult:
     """
     Meta-evaluate a model on every task of a split.
@@ -207,6 +270,9 @@ def evaluate_tasks(
     ``latent_points`` observations, spread evenly over the zero-shot episodes, are returned with their true base
     task. ``latent_skip`` drops the first steps of each episode, whose context window is still (partly) empty.
 
+    ``parallel_envs`` (copies of ``env``; only for SB3 models, whose ``predict`` is batched and stateless) runs the
+    zero-shot episodes in lock-step (:func:`run_episodes_batched`): same numbers, far fewer forward passes.
+
     :return: a :class:`MetaEvalResult`
     """
     if n_episodes < 1:
@@ -224,12 +290,21 @@ def evaluate_tasks(
     switch_returns: list[float] = []
     switch_recovery: list[float] = []
     kept_obs, kept_ids = [], []
+    zero_shot: dict[tuple[int, int], EpisodeResult] = {}
+    if parallel_envs:
+        for j in range(n_episodes):
+            seeds = [seed + 1000 * j + i for i in range(len(tasks))]
+            batch = run_episodes_batched(model, parallel_envs, tasks, seeds, deterministic, keep_observations=wants_latents)
+            zero_shot.update({(i, j): r for i, r in enumerate(batch)})
     for i, task in enumerate(tasks):
         episode_returns = []
         for j in range(n_episodes):
-            result, _ = run_episode(
-                model, env, task, seed=seed + 1000 * j + i, deterministic=deterministic, keep_observations=wants_latents
-            )
+            if (i, j) in zero_shot:
+                result = zero_shot[(i, j)]
+            else:
+                result, _ = run_episode(
+                    model, env, task, seed=seed + 1000 * j + i, deterministic=deterministic, keep_observations=wants_latents
+                )
             episode_returns.append(result.episode_return)
             # only the segments that start at a switch (the first one starts at the reset)
             bounds = [*result.switch_steps, result.length]
@@ -271,7 +346,9 @@ def evaluate_tasks(
 
 
 def dpmm_n_components(model: Any) -> int | None:
-    """The number of DPMM clusters of a SACMelts model with a fitted DPMM prior, else None."""
+    """The number of DPMM clusters of a SACMelts model with a DPMM prior (1 until its first fit), else None."""
+    if getattr(model, "prior_name", "dpmm") != "dpmm":
+        return None
     for owner in (model, getattr(model, "policy", None)):
         for name in ("prior", "task_prior"):
             prior = getattr(owner, name, None)
@@ -339,6 +416,8 @@ class MetaEvalCallback(BaseCallback):
     :param latent_skip: first steps of each episode left out of the latent dump (empty context window)
     :param eval_at_end: also evaluate once when training ends (if the last evaluation is older)
     :param save_best: keep ``best_model.zip``
+    :param n_parallel: for SB3 models, run up to this many zero-shot episodes in lock-step on copies of
+        ``eval_env`` (one batched forward pass per step; the numbers are those of one-by-one episodes). 0: off
     :param verbose: 1 prints a line per evaluation
     """
 
@@ -357,6 +436,7 @@ class MetaEvalCallback(BaseCallback):
         latent_skip: int = 0,
         eval_at_end: bool = True,
         save_best: bool = True,
+        n_parallel: int = 32,
         verbose: int = 1,
     ) -> None:
         super().__init__(verbose=verbose)
@@ -380,6 +460,8 @@ class MetaEvalCallback(BaseCallback):
         self.latent_skip = latent_skip
         self.eval_at_end = eval_at_end
         self.save_best = save_best
+        self.n_parallel = n_parallel
+        self._parallel_envs: list[gym.Env] | None = None
         self.best_mean_return = -math.inf
         self.last_eval_timesteps = -1
         self.n_evaluations = 0
@@ -443,7 +525,10 @@ class MetaEvalCallback(BaseCallback):
             self._next_eval = (self.model.num_timesteps // self.eval_freq + 1) * self.eval_freq
 
     def _on_step(self) -> bool:
-        if self.eval_freq > 0 and self.num_timesteps >= self._next_eval:
+        # the last step's evaluation waits for _on_training_end, after the final gradient steps, so that the
+        # last row describes the saved final model
+        final = self.eval_at_end and self.num_timesteps >= getattr(self.model, "_total_timesteps", math.inf)
+        if self.eval_freq > 0 and self.num_timesteps >= self._next_eval and not final:
             self._next_eval = (self.num_timesteps // self.eval_freq + 1) * self.eval_freq
             self.evaluate()
         return True
@@ -454,10 +539,16 @@ class MetaEvalCallback(BaseCallback):
 
     def evaluate(self) -> MetaEvalResult:
         """Run one meta-evaluation now, log and save it; returns its result."""
+        if self._parallel_envs is None and self.n_parallel > 0 and isinstance(self.model, BaseAlgorithm):
+            import copy
+
+            n = min(self.n_parallel, len(self.tasks))
+            self._parallel_envs = [self.eval_env] + [copy.deepcopy(self.eval_env) for _ in range(n - 1)]
         result = evaluate_tasks(
             self.model,
             self.eval_env,
             self.tasks,
+            parallel_envs=self._parallel_envs,
             n_episodes=self.n_eval_episodes,
             few_shot=self.few_shot,
             seed=self.seed,
