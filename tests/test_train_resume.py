@@ -1,0 +1,173 @@
+"""Checkpoint and resume: a run killed with SIGKILL mid-training goes on from its last checkpoint, losing nothing."""
+
+from __future__ import annotations
+
+import csv
+import os
+import pickle
+import random
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import gymnasium as gym
+import melts_envs  # noqa: F401
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3 import SAC
+from stable_baselines3.common.env_util import make_vec_env
+
+from sb3_melts.common.checkpoint import latest_checkpoint, load_checkpoint, read_meta, rng_state, save_checkpoint
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def _rows(path: str) -> list[dict[str, str]]:
+    with open(path, newline="") as file:
+        return list(csv.DictReader(file))
+
+
+def _checkpoint_steps(run_dir: str) -> int:
+    latest = latest_checkpoint(run_dir)
+    return -1 if latest is None else int(read_meta(latest)["num_timesteps"])
+
+
+def test_resume_after_sigkill(tmp_path):
+    root = str(tmp_path)
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    args = [
+        *("--algo", "sac", "--env", "MeltsPoint-v0", "-n", "100000", "--seed", "3", "-f", root),
+        *("--save-freq", "200", "--eval-freq", "200", "--num-threads", "1", "--verbose", "0"),
+        *("--env-kwargs", "n_train:4", "n_test:2", "-params", "learning_starts:100", "policy_kwargs:dict(net_arch=[16])"),
+    ]
+    proc = subprocess.Popen([sys.executable, os.path.join(ROOT, "train.py"), *args], cwd=root, env=env, stderr=subprocess.PIPE)
+    run_dir = os.path.join(root, "sac", "MeltsPoint-v0_1")
+    deadline = time.time() + 150
+    try:
+        while _checkpoint_steps(run_dir) < 400:
+            assert proc.poll() is None, proc.stderr.read().decode()[-2000:]
+            assert time.time() < deadline, "no second checkpoint within 150 s"
+            time.sleep(0.1)
+    finally:
+        proc.send_signal(signal.SIGKILL)  # a real kill: no cleanup, no atexit, possibly mid-write
+        proc.wait()
+    assert proc.returncode == -signal.SIGKILL
+    steps = _checkpoint_steps(run_dir)
+    saved = shutil.copytree(latest_checkpoint(run_dir), str(tmp_path / "kept_checkpoint"))
+    before = [r for r in _rows(os.path.join(run_dir, "eval.csv")) if int(r["timesteps"]) <= steps]
+    assert [int(r["timesteps"]) for r in before] == list(range(200, steps + 1, 200))
+
+    total = steps + 400
+    resumed = subprocess.run(
+        [sys.executable, os.path.join(ROOT, "train.py"), "--resume", run_dir, "-n", str(total)],
+        cwd=root,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    assert f"at {steps} steps" in resumed.stdout
+
+    after = _rows(os.path.join(run_dir, "eval.csv"))
+    timesteps = [int(r["timesteps"]) for r in after]
+    assert timesteps == list(range(200, total + 1, 200))  # no gap, no duplicate
+    assert after[: len(before)] == before  # rows up to the checkpoint kept verbatim
+    assert len(_rows(os.path.join(run_dir, "eval_tasks.csv"))) == 6 * len(timesteps)
+
+    model = SAC.load(os.path.join(run_dir, "MeltsPoint-v0.zip"), device="cpu")
+    assert model.num_timesteps == total
+    with open(os.path.join(latest_checkpoint(run_dir), "replay_buffer.pkl"), "rb") as file:
+        final_buffer = pickle.load(file)
+    with open(os.path.join(saved, "replay_buffer.pkl"), "rb") as file:
+        old_buffer = pickle.load(file)
+    assert old_buffer.pos == steps and final_buffer.pos == total
+    # every transition before the checkpoint is still there, unchanged (bar the truncation mark of the last one)
+    np.testing.assert_array_equal(final_buffer.observations[:steps], old_buffer.observations[:steps])
+    np.testing.assert_array_equal(final_buffer.actions[:steps], old_buffer.actions[:steps])
+    assert final_buffer.dones[steps - 1].all() and final_buffer.timeouts[steps - 1].all()  # the episode ended there
+    assert os.path.exists(os.path.join(run_dir, "progress.1.csv"))  # the first leg's training log is kept
+
+
+def test_checkpoint_round_trip_restores_rng_optimizers_and_prior(tmp_path):
+    """In-process: a SACMelts-DPMM checkpoint restores weights, optimizers, prior, buffer, counters and RNGs."""
+    from sb3_melts import SACMelts
+    from sb3_melts.common.wrappers import ContextObservation
+
+    def make():
+        return make_vec_env(
+            lambda: ContextObservation(gym.make("MeltsPoint-v0", n_train=4, n_test=2), context_size=4), n_envs=1, seed=1
+        )
+
+    model = SACMelts(
+        "MlpPolicy",
+        make(),
+        prior="dpmm",
+        context_size=4,
+        latent_dim=2,
+        encoder_hidden_dim=16,
+        learning_starts=100,
+        train_freq=50,
+        gradient_steps=5,
+        task_inference_batch_size=32,
+        reconstruction="window",
+        prior_fit_start=100,
+        prior_fit_interval=50,
+        prior_fit_n_latents=32,
+        policy_kwargs={"net_arch": [16]},
+        seed=1,
+        device="cpu",
+    )
+    model.learn(300)
+    assert model.prior._fitted and model.prior.state_dict()  # the DPMM was fitted before the checkpoint
+    path = save_checkpoint(model, str(tmp_path), meta={"algo": "melts_dpmm"}, extra={"hello": 1})
+    expected_rng = rng_state(model)
+    expected_python = random.random()
+    random.setstate(expected_rng["python"])
+    params = {k: v.clone() for k, v in model.policy.state_dict().items()}
+    optimizers = {k: v for k, v in model.get_parameters().items() if "optimizer" in k}
+    prior_state = model.prior.state_dict()
+
+    np.random.seed(999)
+    th.manual_seed(999)
+    loaded, extra = load_checkpoint(path, SACMelts, make(), device="cpu")
+    assert extra == {"hello": 1}
+    assert loaded.num_timesteps == 300 and loaded._n_updates == model._n_updates
+    assert loaded.replay_buffer.pos == model.replay_buffer.pos == 300
+    for key, value in loaded.policy.state_dict().items():
+        th.testing.assert_close(value, params[key])
+    loaded_optimizers = {k: v for k, v in loaded.get_parameters().items() if "optimizer" in k}
+    assert set(loaded_optimizers) == set(optimizers) and len(optimizers) >= 3
+    for key, state in optimizers.items():
+        for pid, slot in state["state"].items():
+            th.testing.assert_close(loaded_optimizers[key]["state"][pid]["exp_avg"], slot["exp_avg"])
+    assert loaded.prior.n_components == model.prior.n_components
+    for key, value in prior_state.items():
+        if isinstance(value, np.ndarray):
+            np.testing.assert_array_equal(loaded.prior.state_dict()[key], value)
+    restored = rng_state(loaded)
+    assert random.random() == expected_python
+    assert np.array_equal(restored["numpy"][1], expected_rng["numpy"][1])
+    assert th.equal(restored["torch"], expected_rng["torch"])
+    assert restored["envs"] == expected_rng["envs"] and restored["action_space"] == expected_rng["action_space"]
+    assert loaded._last_obs is None  # learn() starts a fresh episode
+    loaded.learn(100, reset_num_timesteps=False)
+    assert loaded.num_timesteps == 400
+
+
+@pytest.mark.parametrize("keep", [1, 2])
+def test_atomic_pointer_and_pruning(tmp_path, keep):
+    model = SAC("MlpPolicy", gym.make("MeltsPoint-v0"), learning_starts=10, policy_kwargs={"net_arch": [8]}, seed=0)
+    for steps in (20, 40, 60):
+        model.learn(20, reset_num_timesteps=False)
+        save_checkpoint(model, str(tmp_path), keep=keep)
+    kept = sorted(d for d in os.listdir(tmp_path / "checkpoints") if d.startswith("ckpt_"))
+    assert kept == [f"ckpt_{s}" for s in (20, 40, 60)[-keep:]]
+    assert latest_checkpoint(str(tmp_path)).endswith("ckpt_60")
+    assert not any(d.startswith(".tmp") for d in os.listdir(tmp_path / "checkpoints"))
+    # a writer killed before the rename leaves only a temporary folder: latest still points at a full checkpoint
+    os.makedirs(tmp_path / "checkpoints" / ".tmp_ckpt_80_1")
+    assert latest_checkpoint(str(tmp_path)).endswith("ckpt_60")
