@@ -282,3 +282,29 @@ def test_device_auto() -> None:
     assert model.device.type == expected
     assert next(model.policy.task_inference.parameters()).device.type == expected
     model.learn(80)
+
+
+def test_dpmm_prior_fits_saves_and_loads(tmp_path) -> None:
+    pytest.importorskip("sb3_melts.dpmm")
+    model = tiny(prior="dpmm", kl_assignment="hard", prior_fit_start=100, prior_fit_interval=40, prior_fit_n_latents=200)
+    env = ContextObservation(gym.make("MeltsPoint-v0"), 4)
+    obs, _ = env.reset(seed=0)
+    assert model.infer_task(obs).cluster is None  # N(0, I) until the first fit
+    model.learn(240)
+    assert model.prior.fitted and model.prior.n_fits >= 2
+    values = model.logger.name_to_value
+    assert values["train/n_clusters"] == model.prior.n_components >= 1
+    assert 0 < values["train/cluster_weight_max"] <= 1
+    cluster = model.infer_task(obs).cluster
+    assert isinstance(cluster, int) and 0 <= cluster < model.prior.n_components
+    model.save(tmp_path / "dpmm")
+    loaded = SACMelts.load(tmp_path / "dpmm", device="cpu")
+    assert loaded.prior.fitted and loaded.prior.kl_assignment == "hard"
+    assert loaded.prior.n_components == model.prior.n_components
+    batch = np.stack([env.step(env.action_space.sample())[0] for _ in range(20)])
+    np.testing.assert_array_equal(model.infer_task(batch).cluster, loaded.infer_task(batch).cluster)
+    mu = th.as_tensor(model.infer_task(batch).mean)
+    log_var = th.zeros_like(mu)
+    th.testing.assert_close(model.prior.kl(mu, log_var), loaded.prior.kl(mu, log_var))
+    loaded.set_env(gym.make("MeltsPoint-v0"))
+    loaded.learn(60, reset_num_timesteps=False)

@@ -186,6 +186,13 @@ class MeltsPolicy(SACPolicy):
             return self.latent(post), self.latent(next_post)
 
     # ------------------------------------------------------------------ acting
+    def set_training_mode(self, mode: bool) -> None:
+        # predict() calls this on every env step; walking every submodule each time is a measurable share of
+        # collection, so skip it when actor and critic are already in that mode
+        if self.actor.training == mode and self.critic.training == mode and self.training == mode:
+            return
+        super().set_training_mode(mode)
+
     def obs_to_tensor(self, observation: np.ndarray | dict[str, np.ndarray]) -> tuple[th.Tensor, bool]:  # type: ignore[override]
         shape = np.shape(observation)
         if isinstance(observation, np.ndarray) and shape and shape[-1] == self.layout.obs_dim != self.layout.flat_dim:
