@@ -389,8 +389,8 @@ def _probe_env(exp: Experiment) -> None:
     try:
         env = gym.make(f"melts_envs:{exp.env}", **exp.env_kwargs)
         test = gym.make(f"melts_envs:{exp.env}", split="test", **{**exp.env_kwargs, **exp.eval_env_kwargs})
-    except TypeError as err:
-        raise ConfigError(f"Bad env kwargs for {exp.env}: {err}") from None
+    except (TypeError, ValueError, IndexError, KeyError) as err:
+        raise ConfigError(f"Bad env kwargs for {exp.env} {exp.env_kwargs}: {type(err).__name__}: {err}") from None
     for e in (env, test):
         if not hasattr(e.unwrapped, "tasks"):
             raise ConfigError(f"{exp.env} is not a task suite (no tasks(split)); use a melts_envs id")

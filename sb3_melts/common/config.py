@@ -54,8 +54,10 @@ def _literal(node: ast.AST, text: str) -> Any:
         if isinstance(operand, (int, float)) and not isinstance(operand, bool):
             return -operand if isinstance(node.op, ast.USub) else operand
     if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id in _ALLOWED_CALLS:
+        if any(kw.arg is None for kw in node.keywords) or any(isinstance(a, ast.Starred) for a in node.args):
+            raise ConfigError(f"'*' / '**' unpacking is not allowed in a value: {text!r}")
         args = [_literal(a, text) for a in node.args]
-        kwargs = {kw.arg: _literal(kw.value, text) for kw in node.keywords if kw.arg is not None}
+        kwargs = {kw.arg: _literal(kw.value, text) for kw in node.keywords}
         return _ALLOWED_CALLS[node.func.id](*args, **kwargs)
     raise ConfigError(
         f"Cannot parse value {text!r}: only Python literals (numbers, strings, True/False/None, lists, tuples, "

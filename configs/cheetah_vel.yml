@@ -1,0 +1,13 @@
+# HalfCheetah-Velocity, parametric (paper Sec. VII, 100 train / 30 test velocities)
+# The reference repo has no config for this experiment (melts_reference.md §1.3): the c8 schedule and sizes are
+# used (REFERENCE preset: 16,000 env steps per epoch, 128 task-inference and 2048 SAC steps per epoch, DPMM from
+# epoch 100), with the paper's 2000 epochs. 100 train / 30 test targets (the env's default split).
+# Compare: --algo melts_gauss | sac | sac_oracle on the same config.
+description: "HalfCheetah-Velocity, parametric (paper Sec. VII, 100 train / 30 test velocities)"
+algo: melts_dpmm
+env: MeltsCheetahVel-v0
+preset: reference
+n_timesteps: 32016000
+eval_freq: 16000
+eval_episodes: 1
+save_freq: 160000

@@ -1,0 +1,27 @@
+# CPU-sized MELTS on MeltsPoint-v0 (2-D point robot; goal / velocity / ring base tasks; 50-step episodes;
+# 60 train / 30 test tasks). Used by benchmarks/learning.py; about a minute or two per run on 2 cores.
+# The CPU_SIZED preset with a smaller GRU and window (the task shows within a few steps here), SAC nets of
+# [128, 128] and an update-to-data ratio of 0.5. The baselines (--algo sac | sac_oracle) get the same SAC settings.
+description: "CPU-sized MELTS on MeltsPoint-v0 (benchmark and tests)"
+algo: melts_dpmm
+env: MeltsPoint-v0
+preset: cpu_sized
+n_timesteps: 20000
+eval_freq: 2000
+eval_episodes: 1
+num_threads: 1
+hyperparams:
+  context_size: 8
+  latent_dim: 4
+  encoder_hidden_dim: 64
+  buffer_size: 100000
+  learning_starts: 1000
+  batch_size: 128
+  train_freq: [500, step]
+  gradient_steps: 250
+  task_inference_batch_size: 256
+  task_inference_ratio: 0.125
+  prior_fit_start: 4000
+  prior_fit_interval: 2000
+  prior_fit_n_latents: 2048
+  policy_kwargs: {net_arch: [128, 128]}

@@ -1,0 +1,167 @@
+"""train.py's command line and configs: resolution order and clear errors on bad input, before any training."""
+
+from __future__ import annotations
+
+import glob
+import os
+import subprocess
+import sys
+
+import pytest
+import yaml
+
+from sb3_melts.common.config import ConfigError, parse_key_values, parse_value
+from sb3_melts.train import ALGOS, build_experiments, main
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+CONFIGS = sorted(glob.glob(os.path.join(ROOT, "configs", "*.yml")))
+
+
+def error_of(argv: list[str]) -> str:
+    with pytest.raises(ConfigError) as info:
+        build_experiments(argv)
+    return str(info.value)
+
+
+def test_values_are_parsed_safely():
+    assert parse_value("3e-4") == 3e-4
+    assert parse_value("dict(net_arch=[64, 64])") == {"net_arch": [64, 64]}
+    assert parse_value("[1, 'episode']") == [1, "episode"]
+    assert parse_value("dpmm") == "dpmm"  # a bare word is a string
+    assert parse_value("-2") == -2
+    for code in ("__import__('os').system('true')", "open('x')", "(lambda: 1)()", "1 + 2", "dict(**x)"):
+        with pytest.raises(ConfigError, match="only Python literals|Cannot parse|unpacking"):
+            parse_value(code)
+    with pytest.raises(ConfigError, match="key:value"):
+        parse_key_values(["learning_rate=0.1"], "-params")
+
+
+def test_cli_overrides_config_and_config_fills_the_rest(tmp_path):
+    conf = tmp_path / "exp.yml"
+    conf.write_text(
+        yaml.safe_dump(
+            {
+                "algo": "sac",
+                "env": "MeltsPoint-v0",
+                "n_timesteps": 5000,
+                "eval_freq": 1000,
+                "hyperparams": {"learning_rate": 1e-3, "batch_size": 64, "train_freq": [1, "episode"]},
+            }
+        )
+    )
+    (exp,), _ = build_experiments(["--conf", str(conf), "-n", "700", "-params", "batch_size:32", "gamma:0.9"])
+    assert (exp.algo, exp.env, exp.n_timesteps, exp.eval_freq) == ("sac", "MeltsPoint-v0", 700, 1000)
+    assert exp.hyperparams == {"learning_rate": 1e-3, "batch_size": 32, "train_freq": (1, "episode"), "gamma": 0.9}
+    experiments, _ = build_experiments(["--conf", str(conf), "--seeds", "0", "1", "2"])
+    assert [e.seed for e in experiments] == [0, 1, 2]
+
+
+def test_baselines_set_aside_melts_only_kwargs():
+    (exp,), _ = build_experiments(["--algo", "sac", "--preset", "cpu_sized", "-n", "100"])
+    assert "context_size" in exp.ignored and "context_size" not in exp.hyperparams
+    assert exp.hyperparams["policy_kwargs"] == {"net_arch": [256, 256]} and exp.hyperparams["gradient_steps"] == 256
+    (melts,), _ = build_experiments(["--algo", "melts_dpmm", "--preset", "cpu_sized", "-n", "100"])
+    assert melts.hyperparams["prior"] == "dpmm" and melts.hyperparams["context_size"] == 16 and not melts.ignored
+
+
+@pytest.mark.parametrize(
+    ("argv", "expected"),
+    [
+        (["--env", "MeltsPiont-v0"], "Unknown env id 'MeltsPiont-v0'. Did you mean 'MeltsPoint-v0'"),
+        (["--env", "Nope-v9"], "melts_envs ids: MeltsPoint-v0"),
+        (["--algo", "melts"], "Unknown algo 'melts'. Did you mean 'melts_dpmm' or 'melts_gauss'"),
+        (["--algo", "ppo"], f"Valid choices: {', '.join(sorted(ALGOS))}"),
+        (["--algo", "sac", "-params", "learnin_rate:0.1"], "Did you mean 'learning_rate'"),
+        (["--algo", "sac", "-params", "batch_size:abc"], "Hyperparameter 'batch_size' must be int, got str 'abc'"),
+        (["--algo", "sac", "-params", "batch_size:1.5"], "must be int, got float 1.5"),
+        (["--algo", "melts_gauss", "-params", "prior:dpmm"], "contradicts"),
+        (["--algo", "sac", "-params", "seed:3"], "Set 'seed' with its own flag"),
+        (["--vec-env", "threads"], "Valid choices: dummy, subproc"),
+        (["--preset", "gpu"], "Valid choices: cpu_sized, none, reference"),
+        (["--eval-episodes", "0"], "--eval-episodes must be >= 1"),
+        (["--save-freq", "0"], "--save-freq must be a positive"),
+        (["--seed", "1", "--seeds", "2", "3"], "either --seed or --seeds"),
+        (["--seeds", "1", "1"], "duplicates"),
+        (["--env-kwargs", "n_test:0"], "Bad env kwargs|n_test|test tasks"),
+        (["--env-kwargs", "split:test"], "must not set 'split'"),
+        (["--env-kwargs", "colour:3"], "Bad env kwargs for MeltsPoint-v0"),
+        (["--device", "tpu"], "Unknown device 'tpu'"),
+    ],
+)
+def test_bad_flag_values(argv, expected):
+    import re
+
+    assert re.search(expected, error_of(argv)), error_of(argv)
+
+
+def test_cuda_requested_without_cuda():
+    import torch as th
+
+    if th.cuda.is_available():
+        pytest.skip("CUDA is available here")
+    assert "CUDA is not available" in error_of(["--device", "cuda"])
+
+
+def test_bad_config_files(tmp_path):
+    assert "does not exist" in error_of(["--conf", str(tmp_path / "missing.yml")])
+    assert "is a directory" in error_of(["--conf", str(tmp_path)])
+    broken = tmp_path / "broken.yml"
+    broken.write_text("algo: [sac\n")
+    assert "not valid YAML" in error_of(["--conf", str(broken)])
+    listing = tmp_path / "list.yml"
+    listing.write_text("- sac\n- sac_oracle\n")
+    assert "must hold a mapping" in error_of(["--conf", str(listing)])
+    typo = tmp_path / "typo.yml"
+    typo.write_text("algo: sac\nhyperparameters: {}\n")
+    assert "Did you mean 'hyperparams'" in error_of(["--conf", str(typo)])
+    wrong = tmp_path / "wrong.yml"
+    wrong.write_text("algo: sac\nn_timesteps: lots\n")
+    assert "'n_timesteps'" in error_of(["--conf", str(wrong)]) and "must be int" in error_of(["--conf", str(wrong)])
+
+
+def test_bad_resume_directories(tmp_path, capsys):
+    def fails(argv: list[str]) -> str:
+        with pytest.raises(SystemExit) as info:
+            main(argv)
+        assert info.value.code == 2
+        return capsys.readouterr().err
+
+    assert "no such directory" in fails(["--resume", str(tmp_path / "gone")])
+    assert "not a train.py run directory" in fails(["--resume", str(tmp_path)])
+    run = tmp_path / "sac" / "MeltsPoint-v0_1"
+    (run / "MeltsPoint-v0").mkdir(parents=True)
+    (exp,), _ = build_experiments(["--algo", "sac", "-n", "100"])
+    (run / "MeltsPoint-v0" / "config.yml").write_text(yaml.safe_dump(exp.as_dict()))
+    assert "no complete checkpoint" in fails(["--resume", str(run)])
+    assert "was trained with algo 'sac', not 'melts_dpmm'" in fails(["--resume", str(run), "--algo", "melts_dpmm"])
+    (run / "checkpoints" / "ckpt_50").mkdir(parents=True)
+    (run / "checkpoints" / "ckpt_50" / "meta.json").write_text('{"format": "rl-zoo"}')
+    (run / "checkpoints" / "latest").write_text("ckpt_50\n")
+    assert "has format 'rl-zoo'" in fails(["--resume", str(run)])
+    foreign = tmp_path / "foreign"
+    (foreign / "x").mkdir(parents=True)
+    (foreign / "x" / "config.yml").write_text("n_envs: 1\npolicy: MlpPolicy\n")  # an rl-zoo config
+    assert "was not written by this train.py" in fails(["--resume", str(foreign)])
+
+
+def test_bad_input_fails_before_training_starts(tmp_path):
+    """A subprocess with a bad flag exits 2 with the message and writes no run directory."""
+    proc = subprocess.run(
+        [sys.executable, os.path.join(ROOT, "train.py"), "--algo", "sac", "--env", "MeltsCheeta8-v0", "-f", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 2
+    assert "Unknown env id 'MeltsCheeta8-v0'. Did you mean 'MeltsCheetah8-v0'" in proc.stderr
+    assert os.listdir(tmp_path) == []
+
+
+@pytest.mark.parametrize("path", CONFIGS, ids=[os.path.basename(p) for p in CONFIGS])
+def test_shipped_configs_resolve_for_every_algo(path):
+    with open(path) as file:
+        conf = yaml.safe_load(file)
+    assert conf.get("description"), f"{path} needs a description of the experiment it reproduces"
+    for algo in ALGOS:
+        experiments, _ = build_experiments(["--conf", path, "--algo", algo])
+        assert experiments[0].n_timesteps > 0 and experiments[0].algo == algo
