@@ -36,6 +36,8 @@ class VAEClusterer(ABC):
     :param learning_rate: Adam learning rate
     :param batch_size: mini-batch size
     :param epochs: epochs run by :meth:`fit` when it is not given ``epochs``
+    :param warmup_epochs: epochs trained against N(0, I) before the prior is first updated; 1 is Algorithm 1 (the
+        mixture is fitted at the end of the first epoch)
     :param recon_loss: ``"mse"`` (the paper: sum of squared errors per image) or ``"bce"`` (binary cross-entropy)
     :param channels: channels of the two conv layers
     :param hidden_dim: width of the fully connected layers
@@ -54,6 +56,7 @@ class VAEClusterer(ABC):
         learning_rate: float = 1e-3,
         batch_size: int = 128,
         epochs: int = 50,
+        warmup_epochs: int = 1,
         recon_loss: Literal["mse", "bce"] = "mse",
         channels: tuple[int, int] = (32, 64),
         hidden_dim: int = 256,
@@ -71,6 +74,8 @@ class VAEClusterer(ABC):
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
         if int(epochs) < 1:
             raise ValueError(f"epochs must be >= 1, got {epochs}")
+        if int(warmup_epochs) < 1:
+            raise ValueError(f"warmup_epochs must be >= 1, got {warmup_epochs}")
         if recon_loss not in RECON_LOSSES:
             raise ValueError(f"recon_loss must be one of {RECON_LOSSES}, got {recon_loss!r}")
         self.latent_dim = int(latent_dim)
@@ -78,6 +83,7 @@ class VAEClusterer(ABC):
         self.learning_rate = float(learning_rate)
         self.batch_size = int(batch_size)
         self.epochs = int(epochs)
+        self.warmup_epochs = int(warmup_epochs)
         self.recon_loss = recon_loss
         self.channels = tuple(channels)
         self.hidden_dim = int(hidden_dim)
@@ -96,7 +102,12 @@ class VAEClusterer(ABC):
 
     @abstractmethod
     def _update_prior(self, z: np.ndarray, mu: np.ndarray) -> None:
-        """End-of-epoch update of the prior from the epoch's sampled latents z and posterior means mu."""
+        """Update the prior from the epoch's sampled latents z and posterior means mu (after the warm-up)."""
+
+    def _end_of_epoch(self, z: np.ndarray, mu: np.ndarray) -> None:
+        """Called after every epoch with its buffered latents (``n_epochs_`` already counts the epoch)."""
+        if self.n_epochs_ >= self.warmup_epochs:
+            self._update_prior(z, mu)
 
     @abstractmethod
     def _assign(self, mu: np.ndarray) -> np.ndarray:
@@ -171,9 +182,9 @@ class VAEClusterer(ABC):
             sums["recon"] += recon.mean().item() * b
             sums["kl"] += kl.mean().item() * b
         t_vae = time.perf_counter() - t0
-        self._update_prior(th.cat(z_buffer).cpu().numpy().astype(np.float64), th.cat(mu_buffer).cpu().numpy().astype(np.float64))
-        t_prior = time.perf_counter() - t0 - t_vae
         self.n_epochs_ += 1
+        self._end_of_epoch(th.cat(z_buffer).cpu().numpy().astype(np.float64), th.cat(mu_buffer).cpu().numpy().astype(np.float64))
+        t_prior = time.perf_counter() - t0 - t_vae
         stats = {k: v / n for k, v in sums.items()}
         stats.update(epoch=self.n_epochs_, n_clusters=self.n_clusters_, time_vae=t_vae, time_prior=t_prior)
         if not np.isfinite(stats["loss"]):

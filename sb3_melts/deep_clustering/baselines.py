@@ -7,7 +7,8 @@ The fixed-K baselines of the paper's Table I, trained by the same loop as the DP
 * :class:`GMVAE`: a VAE whose prior is a learnable K-component diagonal Gaussian mixture (the GMVAE / VaDE family):
   the loss is recon + beta * (sum_k q(k|z) KL(q(z|x) || N(m_k, s_k^2)) + KL(q(k|z) || pi)), where q(k|z) is the
   mixture's posterior over components for the sampled z, and the mixture is trained by gradient with the VAE. As for
-  the DPMM-VAE, epoch 1 uses N(0, I); the mixture is then initialised by a GMM fit on the epoch's latents.
+  the DPMM-VAE, the first ``warmup_epochs`` use N(0, I); the mixture is then initialised by a GMM fit on the latent
+  means of the last warm-up epoch (VaDE's initialisation from a pretrained encoder).
 """
 
 from __future__ import annotations
@@ -53,8 +54,11 @@ class GaussVAE(VAEClusterer):
     def _kl(self, mu: th.Tensor, logvar: th.Tensor, z: th.Tensor) -> th.Tensor:
         return kl_standard_normal(mu, logvar)
 
+    def _end_of_epoch(self, z: np.ndarray, mu: np.ndarray) -> None:
+        # The prior is fixed, so there is no warm-up: the GMM is the clustering read out of the latent space.
+        self._update_prior(z, mu)
+
     def _update_prior(self, z: np.ndarray, mu: np.ndarray) -> None:
-        # The prior is fixed; the GMM is only the clustering read out of the latent space, fitted on the means.
         if mu.shape[0] < self.n_clusters:
             raise ValueError(f"Cannot fit a GMM with {self.n_clusters} components on {mu.shape[0]} images")
         self.gmm_ = _fit_gmm(mu, self.n_clusters, self.seed, **self.gmm_kwargs)
@@ -117,7 +121,7 @@ class GMVAE(VAEClusterer):
             return
         if z.shape[0] < self.n_components:
             raise ValueError(f"Cannot initialise a {self.n_components}-component mixture on {z.shape[0]} images")
-        gmm = _fit_gmm(z, self.n_components, self.seed)
+        gmm = _fit_gmm(mu, self.n_components, self.seed)
         with th.no_grad():
             self.logits_.copy_(th.as_tensor(np.log(gmm.weights_), dtype=th.float32))
             self.means_.copy_(th.as_tensor(gmm.means_, dtype=th.float32))

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-DATASET_NAMES = ("digits", "mnist")
+DATASET_NAMES = ("digits", "mnist", "file")
 
 # The IDX type codes of the MNIST file format (http://yann.lecun.com/exdb/mnist/) and the big-endian dtypes they map to.
 _IDX_DTYPES: dict[int, np.dtype] = {
@@ -268,13 +268,43 @@ def load_mnist(directory: str | os.PathLike, split: str = "train") -> ImageDatas
     return ImageDataset((images / scale).astype(np.float32), labels.astype(np.int64), f"mnist-{split}")
 
 
+def load_array_file(path: str | os.PathLike) -> ImageDataset:
+    """
+    The user's own images from a ``.npy`` file (the images) or a ``.npz`` file (``images`` and optional ``labels``).
+
+    Images are (N, H, W) or (N, 1, H, W); integer pixels are read as 0..255 and divided by 255, float pixels must
+    already lie in [0, 1].
+
+    :param path: the file
+    :return: the dataset (``labels`` is ``None`` when the file has none)
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"Image file not found: {path}")
+    labels = None
+    if path.suffix == ".npz":
+        with np.load(path) as archive:
+            if "images" not in archive:
+                raise ValueError(f"{path} has no 'images' array; its arrays: {sorted(archive.files)}")
+            images = archive["images"]
+            labels = archive["labels"] if "labels" in archive else None
+    elif path.suffix == ".npy":
+        images = np.load(path)
+    else:
+        raise ValueError(f"Unsupported image file {path.name}: use .npy (images) or .npz (images, labels)")
+    if images.dtype.kind in "iu":
+        images = images / 255.0
+    return ImageDataset(images, labels, path.stem)
+
+
 def load_dataset(name: str, data_dir: str | os.PathLike | None = None, split: str = "train") -> ImageDataset:
     """
     Load a dataset by name.
 
-    :param name: ``"digits"`` (bundled with scikit-learn) or ``"mnist"`` (IDX files in ``data_dir``)
-    :param data_dir: directory of the MNIST IDX files
-    :param split: MNIST split, ``"train"`` or ``"test"`` (digits has a single split)
+    :param name: ``"digits"`` (bundled with scikit-learn), ``"mnist"`` (IDX files in ``data_dir``) or ``"file"``
+        (a .npy/.npz file given as ``data_dir``, see :func:`load_array_file`)
+    :param data_dir: directory of the MNIST IDX files, or the image file
+    :param split: MNIST split, ``"train"`` or ``"test"`` (digits and files have a single split)
     :return: the dataset
     """
     if name == "digits":
@@ -283,4 +313,8 @@ def load_dataset(name: str, data_dir: str | os.PathLike | None = None, split: st
         if data_dir is None:
             raise ValueError("The mnist dataset is read from local IDX files: pass data_dir (CLI: --data-dir DIR)")
         return load_mnist(data_dir, split)
+    if name == "file":
+        if data_dir is None:
+            raise ValueError("The file dataset needs the path of a .npy/.npz file (CLI: --data-dir FILE)")
+        return load_array_file(data_dir)
     raise ValueError(f"Unknown dataset {name!r}; choose one of {DATASET_NAMES}")

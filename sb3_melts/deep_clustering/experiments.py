@@ -30,9 +30,10 @@ METHODS: dict[str, tuple[type[VAEClusterer], dict[str, Any]]] = {
 #: VAE and DPMM settings tuned on sklearn digits (see docs/deep_clustering.md); every method shares the VAE ones
 DIGITS_DEFAULTS: dict[str, Any] = {
     "latent_dim": 10,
-    "beta": 1.0,
+    "beta": 0.02,
     "learning_rate": 1e-3,
     "batch_size": 128,
+    "warmup_epochs": 1,
 }
 
 

@@ -1,0 +1,174 @@
+import numpy as np
+import pytest
+import torch as th
+
+from sb3_melts.common.clustering_metrics import clustering_scores
+from sb3_melts.deep_clustering import DPMMVAE, GMVAE, ConvVAE, GaussVAE, NotFittedError
+from sb3_melts.deep_clustering.experiments import METHODS, class_schedule, dynamic_classes, evaluate, make_model
+from sb3_melts.deep_clustering.datasets import ImageDataset
+
+SMALL = {"batch_size": 16, "beta": 0.02, "latent_dim": 4, "hidden_dim": 128, "learning_rate": 2e-3}
+
+
+def separated_images(n_per_class: int = 40, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Three classes of 8x8 'images' (a bar, a column, an L shape) with pixel noise: trivially separable."""
+    rng = np.random.default_rng(seed)
+    patterns = np.zeros((3, 8, 8))
+    patterns[0, 1:4, 1:7] = 1.0
+    patterns[1, :, 3:5] = 1.0
+    patterns[2, 5:8, :] = 1.0
+    patterns[2, 0:2, 0:2] = 1.0
+    labels = np.repeat(np.arange(3), n_per_class)
+    images = np.clip(patterns[labels] + 0.1 * rng.standard_normal((labels.size, 8, 8)), 0.0, 1.0)
+    perm = rng.permutation(labels.size)
+    return images[perm].astype(np.float32), labels[perm]
+
+
+@pytest.fixture(scope="module")
+def data() -> tuple[np.ndarray, np.ndarray]:
+    return separated_images()
+
+
+@pytest.mark.parametrize("shape", [(1, 8, 8), (1, 28, 28), (1, 9, 13)])
+def test_conv_vae_round_trips_the_image_shape(shape):
+    vae = ConvVAE(shape, latent_dim=3)
+    x = th.rand(5, *shape)
+    x_hat, z, mu, logvar = vae(x)
+    assert x_hat.shape == x.shape
+    assert z.shape == mu.shape == logvar.shape == (5, 3)
+    assert float(x_hat.detach().min()) >= 0.0 and float(x_hat.detach().max()) <= 1.0
+
+
+@pytest.mark.parametrize("method", list(METHODS))
+def test_every_method_trains_and_its_loss_falls(method, data):
+    images, _ = data
+    model = make_model(method, seed=0, warmup_epochs=1, **SMALL)
+    stats = model.train_epoch(images)
+    assert set(stats) >= {"loss", "recon", "kl", "n_clusters"}
+    model.fit(images, epochs=5)
+    losses = [h["loss"] for h in model.history_]
+    assert len(losses) == 6
+    # Epoch 1 is against N(0, I); from epoch 2 on the loss is against the fitted prior and must fall.
+    assert losses[-1] < 0.8 * losses[1], losses
+    pred = model.predict(images)
+    assert pred.shape == (images.shape[0],) and pred.dtype == np.int64
+    assert model.transform(images).shape == (images.shape[0], 4)
+    assert pred.max() < model.n_clusters_
+
+
+@pytest.mark.parametrize("kl", ["soft", "hard"])
+def test_dpmm_vae_finds_the_three_classes(kl, data):
+    images, labels = data
+    model = DPMMVAE(kl_assignment=kl, seed=0, epochs=8, warmup_epochs=3, **SMALL).fit(images)
+    scores = clustering_scores(labels, model.predict(images))
+    assert model.n_clusters_ == 3
+    assert scores["hungarian_accuracy"] == 1.0
+    # The prior was a DPMM from the end of the warm-up on: K went from 1 to 3 on its own.
+    assert [h["n_clusters"] for h in model.history_][:2] == [1, 1]
+    # Samples decoded from a cluster look like that cluster's images.
+    samples = model.sample(n_per_cluster=4, seed=0)
+    assert len(samples) == 3
+    cluster_of = model.predict(images)
+    for k, imgs in samples.items():
+        assert imgs.shape == (4, 1, 8, 8)
+        mean_of_cluster = images[cluster_of == k].mean(axis=0)
+        assert np.abs(imgs[:, 0] - mean_of_cluster).mean() < 0.15
+
+
+def test_dpmm_vae_kl_uses_the_fitted_clusters(data):
+    images, _ = data
+    model = DPMMVAE(seed=0, epochs=4, warmup_epochs=1, **SMALL).fit(images)
+    mu = th.as_tensor(model.transform(images[:8]), dtype=th.float32)
+    logvar = th.zeros_like(mu)
+    kl_model = model._kl(mu, logvar, mu)
+    kl_std_normal = 0.5 * (mu.pow(2) + logvar.exp() - 1 - logvar).sum(1)
+    assert model.prior_ is not None and model.prior_.fitted
+    assert not th.allclose(kl_model, kl_std_normal)
+
+
+def test_training_is_reproducible_from_the_seed(data):
+    images, _ = data
+    a = GMVAE(n_components=3, seed=3, epochs=3, warmup_epochs=1, **SMALL).fit(images)
+    b = GMVAE(n_components=3, seed=3, epochs=3, warmup_epochs=1, **SMALL).fit(images)
+    c = GMVAE(n_components=3, seed=4, epochs=3, warmup_epochs=1, **SMALL).fit(images)
+    assert [h["loss"] for h in a.history_] == [h["loss"] for h in b.history_]
+    np.testing.assert_array_equal(a.transform(images), b.transform(images))
+    assert [h["loss"] for h in a.history_] != [h["loss"] for h in c.history_]
+
+
+def test_global_torch_rng_is_untouched(data):
+    images, _ = data
+    th.manual_seed(123)
+    expected = th.rand(3)
+    th.manual_seed(123)
+    GaussVAE(n_clusters=2, seed=0, epochs=1, **SMALL).fit(images)
+    assert th.equal(th.rand(3), expected)
+
+
+def test_bad_input_gives_clear_errors(data):
+    images, _ = data
+    model = GaussVAE(n_clusters=2, seed=0, **SMALL)
+    with pytest.raises(NotFittedError, match="not fitted"):
+        model.predict(images)
+    with pytest.raises(ValueError, match="empty"):
+        model.fit(images[:0])
+    with pytest.raises(ValueError, match="single channel"):
+        model.fit(np.zeros((4, 3, 8, 8), dtype=np.float32))
+    with pytest.raises(ValueError, match="reshaped"):
+        model.fit(images.reshape(len(images), -1))
+    with pytest.raises(ValueError, match=r"\[0, 1\]"):
+        model.fit(images * 16)
+    with pytest.raises(TypeError, match="numeric"):
+        model.fit(np.array([["a"]]))
+    model.fit(images, epochs=1)
+    with pytest.raises(ValueError, match="model expects"):
+        model.predict(np.zeros((2, 9, 9), dtype=np.float32))
+    with pytest.raises(ValueError, match="do not exist"):
+        model.sample(clusters=[5])
+    with pytest.raises(ValueError, match="Unknown method"):
+        make_model("kmeans")
+    with pytest.raises(ValueError, match="kl_assignment"):
+        DPMMVAE(kl_assignment="medium")
+    with pytest.raises(ValueError, match="beta"):
+        GMVAE(beta=-1.0)
+
+
+def test_evaluate_without_labels_skips_the_metrics(data):
+    images, labels = data
+    model = GaussVAE(n_clusters=3, seed=0, epochs=2, **SMALL).fit(images)
+    unlabelled = evaluate(model, ImageDataset(images))
+    assert "accuracy" not in unlabelled and unlabelled["n_clusters"] == 3
+    labelled = evaluate(model, ImageDataset(images, labels))
+    assert {"accuracy", "accuracy_kind", "nmi", "ari", "hungarian_accuracy", "many_to_one_accuracy"} <= set(labelled)
+
+
+def test_class_schedule():
+    sched = class_schedule(8, (2, 4, 6), (3, 5, 7, 10), tuple(range(10)))
+    assert [len(s) for s in sched] == [3, 3, 5, 5, 7, 7, 10, 10]
+    assert sched[0] == (0, 1, 2)
+    with pytest.raises(ValueError, match="switch epochs"):
+        class_schedule(8, (2, 4), (3, 5, 7, 10), tuple(range(10)))
+    with pytest.raises(ValueError, match="< n_epochs"):
+        class_schedule(8, (2, 4, 8), (3, 5, 7, 10), tuple(range(10)))
+
+
+def test_dynamic_classes_grows_k():
+    images, labels = separated_images(60)
+    train = ImageDataset(images, labels)
+    curves = dynamic_classes(
+        ["dpmm-vae", "vae+gmm5"],
+        train,
+        train,
+        n_epochs=10,
+        switch_epochs=(5,),
+        class_counts=(2, 3),
+        seed=0,
+        warmup_epochs=2,
+        **SMALL,
+    )
+    dp = curves["dpmm-vae"]
+    assert [r["n_classes"] for r in dp] == [2] * 5 + [3] * 5
+    # Two classes before the switch and three at the end: the DPMM births the new cluster; the GMM keeps its 5.
+    assert dp[4]["n_clusters"] == 2 and dp[4]["hungarian_accuracy"] == 1.0
+    assert dp[-1]["n_clusters"] == 3 and dp[-1]["hungarian_accuracy"] == 1.0
+    assert {r["n_clusters"] for r in curves["vae+gmm5"]} == {5}
