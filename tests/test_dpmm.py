@@ -288,3 +288,23 @@ def test_max_components_caps_births():
     X, _ = blobs(100, CENTERS5, seed=13)
     model = DPMM(max_components=3, random_state=0).fit(X)
     assert model.n_components_ <= 3
+
+
+def test_delete_removes_an_empty_and_a_redundant_component_exactly():
+    from sb3_melts.dpmm.moves import delete_moves
+
+    X, _ = blobs(150, [[0, 0], [8, 0]], seed=14)
+    R = np.zeros((300, 4))
+    R[:150, 0] = 1.0
+    R[150:, 1] = 0.9
+    R[150:, 2] = 0.1  # a redundant copy holding 10 % of the second cluster
+    # column 3 is empty
+    state = MemoState(X, np.array([0, 150, 300]), R, np.arange(4), make_prior(2, 0.1), 5.0)
+    L0 = state.L
+    assert delete_moves(state, max_size=50.0, tol=0.0) == 2
+    assert state.n_components == 2 and state.L > L0
+    np.testing.assert_allclose(state.R.sum(1), 1.0)
+    np.testing.assert_allclose(state.N, state.R.sum(0))
+    np.testing.assert_allclose(state.Sxx, state.R.T @ (X * X))
+    # a real cluster is not deleted
+    assert delete_moves(state, max_size=1000.0, tol=0.0) == 0 and state.n_components == 2

@@ -28,6 +28,8 @@ from sb3_melts.dpmm.memo import MemoState
 # Points whose responsibility for a birth target is below this keep it on one of the new components (the
 # "remainder"): their share is exact, it just is not re-optimised, which saves a pass over all N points per proposal.
 EXTEND_MIN_RESP = 1e-4
+# Points whose responsibility for a deleted component is below this give it to their most responsible component.
+DELETE_TAIL_RESP = 1e-8
 
 
 @dataclass(frozen=True)
@@ -371,8 +373,10 @@ def _apply_merge(state: MemoState, a: int, b: int, Hab: np.ndarray, uid: int) ->
 # --------------------------------------------------------------------------------------------------------------------
 def delete_moves(state: MemoState, max_size: float, tol: float) -> int:
     """
-    Delete small components (mass below ``max_size``): their points' responsibility is redistributed over the other
-    components by a restricted local step; accepted iff the ELBO does not fall (an empty component always goes).
+    Delete components lighter than ``max_size``, smallest first: each point's responsibility for the deleted
+    component is redistributed over the others by a restricted local step (points where it is below
+    ``DELETE_TAIL_RESP`` give it to their most responsible component instead, which is exact and needs no likelihood);
+    accepted iff the ELBO does not fall (an empty component always goes).
 
     :param state: the memoized state (changed in place)
     :param max_size: components lighter than this are candidates
@@ -388,7 +392,9 @@ def delete_moves(state: MemoState, max_size: float, tol: float) -> int:
         k = int(small[0])
         tried.add(int(state.uids[k]))
         others = np.delete(np.arange(state.n_components), k)
-        rows = np.flatnonzero(state.R[:, k] > 0.0)
+        rk = state.R[:, k]
+        rows = np.flatnonzero(rk > DELETE_TAIL_RESP)
+        tail = np.flatnonzero((rk > 0.0) & (rk <= DELETE_TAIL_RESP))
         R_old = state.R[rows][:, others]
         if rows.size:
             post = state.post
@@ -398,14 +404,36 @@ def delete_moves(state: MemoState, max_size: float, tol: float) -> int:
             )
             log_p = expected_loglik(state.X[rows], sub, state.X2[rows]) + expected_log_pi(sub.eta1, sub.eta0)[None, :]
             S, _ = normalize_log_rows(log_p)
-            R_new = R_old + state.R[rows, k][:, None] * S
+            R_new = R_old + rk[rows][:, None] * S
         else:
             R_new = R_old
-        dN = R_new.sum(0) - R_old.sum(0)
         dR = R_new - R_old
+        dN = dR.sum(0)
         dSx = dR.T @ state.X[rows]
         dSxx = dR.T @ state.X2[rows]
         dH = -np.sum(R_new * np.log(np.maximum(R_new, 1e-300)), axis=0) + np.sum(R_old * np.log(np.maximum(R_old, 1e-300)), axis=0)
+        if tail.size:
+            # Screen without the tail (its mass is below DELETE_TAIL_RESP per point): hopeless deletes of big,
+            # well-separated components stop here without touching the other N - |support| rows.
+            N_s = state.N[others] + dN
+            o_s = np.argsort(-N_s, kind="stable")
+            L_s, _ = state.elbo_of(
+                N_s[o_s], (state.Sx[others] + dSx)[o_s], (state.Sxx[others] + dSxx)[o_s], (state.H[others] + dH)[o_s]
+            )
+            if L_s < state.L - tol - max(1.0, 1e-6 * abs(state.L)):
+                continue
+            t_old_all = state.R[tail][:, others]
+            t_col = np.argmax(t_old_all, axis=1)
+            t_old = t_old_all[np.arange(tail.size), t_col]
+            t_add = rk[tail]
+            t_new = t_old + t_add
+            dN += np.bincount(t_col, weights=t_add, minlength=others.size)
+            onehot = np.zeros((tail.size, others.size))
+            onehot[np.arange(tail.size), t_col] = t_add
+            dSx += onehot.T @ state.X[tail]
+            dSxx += onehot.T @ state.X2[tail]
+            dh = -t_new * np.log(t_new) + t_old * np.log(np.maximum(t_old, 1e-300))
+            dH += np.bincount(t_col, weights=dh, minlength=others.size)
         N_p = state.N[others] + dN
         order = np.argsort(-N_p, kind="stable")
         L_p, _ = state.elbo_of(
@@ -414,6 +442,8 @@ def delete_moves(state: MemoState, max_size: float, tol: float) -> int:
         if L_p >= state.L - tol:
             if rows.size:
                 state.R[np.ix_(rows, others)] = R_new
+            if tail.size:
+                state.R[tail, others[t_col]] = t_new
             state.R[:, k] = 0.0
             state.permute(others)
             _recompute_columns(state, np.arange(state.n_components))
