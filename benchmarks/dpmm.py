@@ -151,6 +151,7 @@ def evaluate(model: Any, data: dict[str, Any], seconds: float) -> dict[str, floa
     pred = model.predict(data["X"])
     return {
         "K": int(np.sum(np.asarray(model.weights_) > 0.01)),
+        "K05": int(np.sum(np.asarray(model.weights_) > 0.005)),
         "ARI": adjusted_rand_score(data["y"], pred),
         "NMI": normalized_mutual_info_score(data["y"], pred),
         "ll": float(np.mean(model.score_samples(data["Xt"]))),
@@ -178,6 +179,8 @@ def summarize(case: str, fitter: str, runs: list[dict[str, float]]) -> Row:
         "case": case,
         "fitter": fitter,
         "K": "/".join(str(r["K"]) for r in runs),
+        "K05": "/".join(str(r["K05"]) for r in runs),
+        "K05s": [r["K05"] for r in runs],
         "ARI": f"{np.median(ari):.3f} ({np.min(ari):.3f})" if len(runs) > 1 else f"{ari[0]:.3f}",
         "NMI": f"{np.median([r['NMI'] for r in runs]):.3f}",
         "ll": float(np.median([r["ll"] for r in runs])),
@@ -271,8 +274,8 @@ def write_report(rows: list[Row], args: argparse.Namespace, wall: float, load: t
         "* bnpy rows are quoted from `shared/reference/dpmm_memovb.md` (their own data draws of the same cases on a "
         "similar 2-core machine; not re-run here).",
         "",
-        "| case | fitter | K | ARI med (min) | NMI | held-out ll/pt | time s | skbgm time / this |",
-        "|---|---|---|---|---|---|---|---|",
+        "| case | fitter | K (>1 %) | K (>0.5 %) | ARI med (min) | NMI | held-out ll/pt | time s | skbgm time / this |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     cases = list(dict.fromkeys(r["case"] for r in rows))
     for case in cases:
@@ -282,9 +285,11 @@ def write_report(rows: list[Row], args: argparse.Namespace, wall: float, load: t
             if peer and r["time"] > 0:
                 same_kind = [p for p in peer if p["fitter"].split(" ", 1)[1:] == r["fitter"].split(" ", 1)[1:]] or peer
                 rel = f"{same_kind[0]['time'] / r['time']:.1f}x"
-            lines.append(f"| {case} | {r['fitter']} | {r['K']} | {r['ARI']} | {r['NMI']} | {r['ll']:.3f} | {r['time']:.3f} | {rel} |")
+            lines.append(
+                f"| {case} | {r['fitter']} | {r['K']} | {r['K05']} | {r['ARI']} | {r['NMI']} | {r['ll']:.3f} | {r['time']:.3f} | {rel} |"
+            )
         for fitter, (k, ari, ll, t) in BNPY.get(case, {}).items():
-            lines.append(f"| {case} | {fitter} (quoted) | {k} | {ari} | | {ll:.3f} | {t:.2f} | |")
+            lines.append(f"| {case} | {fitter} (quoted) | {k} | | {ari} | | {ll:.3f} | {t:.2f} | |")
     lines += ["", "## Targets (issue 4)", ""]
     lines += check_targets(rows)
     path.write_text("\n".join(lines) + "\n")
@@ -307,12 +312,12 @@ def check_targets(rows: list[Row]) -> list[str]:
         if r is None:
             continue
         if case == "hard_N20000":
-            # the 1 % cluster sits on the 1 % threshold: count K at weight > 0.5 % via ARI instead (as the note's K_eff05)
-            ok_k = all(k in (7, 8) for k in r["Ks"])
+            # the 1 % cluster sits on the 1 % threshold, so K is counted at weight > 0.5 % (the note's K_eff05)
+            ok_k, k_txt = all(k == k_true for k in r["K05s"]), f"K(>0.5 %) {r['K05']}"
         else:
-            ok_k = all(k == k_true for k in r["Ks"])
+            ok_k, k_txt = all(k == k_true for k in r["Ks"]), f"K {r['K']}"
         line(ok_k and r["ari_min"] >= 0.95,
-             f"{case}: K {r['K']} (true {k_true}), ARI median {r['ari_med']:.3f}, worst seed {r['ari_min']:.3f} (>= 0.95)")  # fmt: skip
+             f"{case}: {k_txt} (true {k_true}), ARI median {r['ari_med']:.3f}, worst seed {r['ari_min']:.3f} (>= 0.95)")  # fmt: skip
     r = get("digits_D8")
     if r is not None:
         line(all(8 <= k <= 20 for k in r["Ks"]) and r["ari_min"] >= 0.46,
