@@ -272,7 +272,9 @@ def test_ant_split_uses_the_four_axis_directions():
     assert directions == {(1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0)}
 
 
-@pytest.mark.parametrize("env_id", ["MeltsCheetah8-v0", "MeltsAntGoalVel-v0", "MeltsPointNS-v0", "MeltsCheetah4Seq-v0"])
+@pytest.mark.parametrize(
+    "env_id", ["MeltsCheetah8-v0", "MeltsAntGoalVel-v0", "MeltsHopperVel-v0", "MeltsPointNS-v0", "MeltsCheetah4Seq-v0"]
+)
 def test_pickle_and_deepcopy_rebuild_an_equivalent_env(env_id):
     env = gym.make(env_id, task_seed=3)
     obs, info = env.reset(seed=5)
