@@ -715,9 +715,11 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     except ConfigError as err:
         parser.error(str(err))
     if len(summaries) > 1:
+        from scipy import stats
+
         returns = np.array([s["zero_shot_return"] for s in summaries])
-        half = 1.96 * returns.std(ddof=1) / math.sqrt(len(returns))
-        print(f"Zero-shot return over {len(returns)} seeds: {returns.mean():.2f} +/- {half:.2f} (95% normal interval)")
+        half = stats.t.ppf(0.975, len(returns) - 1) * returns.std(ddof=1) / math.sqrt(len(returns))
+        print(f"Zero-shot return over {len(returns)} seeds: {returns.mean():.2f} +/- {half:.2f} (95% Student-t interval)")
     return summaries
 
 

@@ -137,3 +137,16 @@ def test_saved_model_reproduces_final_evaluation(runs, algo):
     result = evaluate_tasks(model, env, seed=12345, latent_points=0)
     expected = [float(r["return"]) for r in read_csv(os.path.join(run_dir, "zero_shot_returns.csv"))]
     np.testing.assert_allclose(result.returns, expected, rtol=1e-4)
+
+
+def test_plot_cli_on_the_runs(runs, tmp_path, capsys):
+    """python -m sb3_melts.plot on the runs train.py wrote: curves for every algo, a t-SNE for each MELTS run."""
+    from sb3_melts.plot import main as plot_main
+
+    written = plot_main([os.path.dirname(os.path.dirname(runs["sac"])), "-o", str(tmp_path)])
+    names = {os.path.basename(p) for p in written}
+    assert {"learning_curves_MeltsPoint-v0.png", "base_task_returns_MeltsPoint-v0.png", "n_components_MeltsPoint-v0.png"} <= names
+    assert {"latent_tsne_melts_dpmm_MeltsPoint-v0_1.png", "latent_tsne_melts_gauss_MeltsPoint-v0_1.png"} <= names
+    for path in written:
+        assert os.path.getsize(path) > 5000
+    assert capsys.readouterr().out.count(".png") == len(written)

@@ -1,0 +1,91 @@
+"""sb3_melts.plot: seed aggregation numbers and PNG files a person can look at."""
+
+from __future__ import annotations
+
+import csv
+import os
+
+import numpy as np
+import pytest
+import yaml
+from scipy import stats
+
+from sb3_melts.plot import find_runs, main, make_plots, mean_interval
+
+BASE_TASKS = ("goal", "velocity", "ring")
+
+
+def fake_run(root: str, algo: str, seed: int, offset: float, with_dpmm: bool) -> str:
+    run = os.path.join(root, algo, f"MeltsPoint-v0_{seed + 1}")
+    os.makedirs(os.path.join(run, "MeltsPoint-v0"))
+    with open(os.path.join(run, "MeltsPoint-v0", "config.yml"), "w") as file:
+        yaml.safe_dump({"algo": algo, "env": "MeltsPoint-v0", "seed": seed}, file)
+    rng = np.random.default_rng(seed)
+    columns = ["timesteps", "return_mean", *[f"return/{b}" for b in BASE_TASKS], "dpmm_k", "dpmm_ari", "dpmm_nmi"]
+    with open(os.path.join(run, "eval.csv"), "w", newline="") as file:
+        writer = csv.writer(file)
+        writer.writerow(columns)
+        for step in (1000, 2000, 4000, 8000):
+            ret = -60 + offset + 5 * np.log2(step / 1000) + rng.normal()
+            k = 1 + step // 3000 if with_dpmm else np.nan
+            writer.writerow([step, ret, ret - 5, ret, ret + 5, k, 0.2 * k if with_dpmm else np.nan, 0.1 * k if with_dpmm else np.nan])
+    if seed > 0:  # latents of one seed per algorithm are enough for the t-SNE files
+        return run
+    os.makedirs(os.path.join(run, "latents"))
+    ids = np.repeat(np.arange(3), 40)
+    latents = rng.normal(size=(120, 4)) + 3 * np.eye(4)[ids]
+    clusters = ids if with_dpmm else np.full(120, -1)
+    np.savez(os.path.join(run, "latents", "latents_8000.npz"), latents=latents, base_task_ids=ids, clusters=clusters, base_tasks=np.array(BASE_TASKS))
+    return run
+
+
+def test_mean_interval_is_student_t():
+    values = np.array([[1.0, 2.0], [2.0, 4.0], [4.0, 9.0]])
+    mean, low, high = mean_interval(values)
+    half = stats.t.ppf(0.975, 2) * values.std(axis=0, ddof=1) / np.sqrt(3)
+    np.testing.assert_allclose(mean, values.mean(axis=0))
+    np.testing.assert_allclose(high - mean, half)
+    np.testing.assert_allclose(mean - low, half)
+    single_mean, single_low, single_high = mean_interval(np.array([[3.0, 5.0]]))
+    np.testing.assert_allclose(single_low, single_mean)  # one seed: no interval, not NaN
+
+
+def _looks_like_a_picture(path: str) -> None:
+    import matplotlib.image as mpimg
+
+    assert os.path.getsize(path) > 5000, path
+    image = mpimg.imread(path)
+    assert image.ndim == 3 and image.shape[0] > 200 and image.shape[1] > 300
+    assert image[..., :3].std() > 0.05  # not a blank canvas
+
+
+def test_plots_aggregate_seeds_and_are_written(tmp_path):
+    root = str(tmp_path / "logs")
+    for seed in range(3):
+        fake_run(root, "melts_dpmm", seed, 20, True)
+        fake_run(root, "sac", seed, 0, False)
+    runs = find_runs([root])
+    assert sorted((r.algo, r.seed) for r in runs) == sorted((a, s) for a in ("melts_dpmm", "sac") for s in range(3))
+    written = make_plots([root], str(tmp_path / "plots"))
+    names = sorted(os.path.basename(p) for p in written)
+    assert names == sorted(
+        [
+            "learning_curves_MeltsPoint-v0.png",
+            "n_components_MeltsPoint-v0.png",
+            "dpmm_scores_MeltsPoint-v0.png",
+            "base_task_returns_MeltsPoint-v0.png",
+            "latent_tsne_melts_dpmm_MeltsPoint-v0_1.png",
+            "latent_tsne_sac_MeltsPoint-v0_1.png",
+        ]
+    )
+    for path in written:
+        _looks_like_a_picture(path)
+
+
+def test_plot_bad_input(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        main([str(tmp_path / "missing")])
+    assert "does not exist" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main([str(tmp_path)])
+    assert "No train.py runs" in capsys.readouterr().err
