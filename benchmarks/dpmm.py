@@ -42,10 +42,19 @@ RESULTS = Path(__file__).resolve().parent / "results"
 # bnpy at MELTS's settings (nLap=2, nBatch=5, births lap 1, merges lap 2, gamma0=5, sF=0.1) and converged, from
 # shared/reference/dpmm_memovb.md section 5: K per seed, ARI median (min), held-out ll, time s.
 BNPY = {
-    "sep_N2000": {"bnpy_melts": ("8/8/8", "1.000 (1.000)", -10.864, 1.48), "bnpy_conv": ("8/8/8", "1.000 (1.000)", -10.857, 5.66)},
-    "sep_N20000": {"bnpy_melts": ("8/8/8", "1.000 (1.000)", -10.824, 2.40), "bnpy_conv": ("8/8/8", "1.000 (1.000)", -10.822, 70.5)},
+    "sep_N2000": {
+        "bnpy_melts": ("8/8/8", "1.000 (1.000)", -10.864, 1.48),
+        "bnpy_conv": ("8/8/8", "1.000 (1.000)", -10.857, 5.66),
+    },
+    "sep_N20000": {
+        "bnpy_melts": ("8/8/8", "1.000 (1.000)", -10.824, 2.40),
+        "bnpy_conv": ("8/8/8", "1.000 (1.000)", -10.822, 70.5),
+    },
     "sep_N100000": {"bnpy_melts": ("10/8/9", "0.978 (0.943)", -10.820, 7.18), "bnpy_conv": ("8", "1.000", -10.818, 486.8)},
-    "hard_N20000": {"bnpy_melts": ("10/8/9", "0.994 (0.695)", -9.189, 2.75), "bnpy_conv": ("8/8/8", "1.000 (1.000)", -9.186, 42.0)},
+    "hard_N20000": {
+        "bnpy_melts": ("10/8/9", "0.994 (0.695)", -9.189, 2.75),
+        "bnpy_conv": ("8/8/8", "1.000 (1.000)", -9.186, 42.0),
+    },
     "single_N20000": {"bnpy_melts": ("1/1/1", "1.000", -8.040, 0.46), "bnpy_conv": ("1/1/1", "1.000", -8.040, 14.8)},
     "grow_3": {"bnpy_melts": ("3/3/3", "1.000", -10.520, 0.63), "bnpy_conv": ("3/3/3", "1.000", -10.520, 3.16)},
     "grow_5": {"bnpy_melts": ("5/5/5", "1.000", -10.907, 1.09), "bnpy_conv": ("5/5/5", "1.000", -10.907, 4.87)},
@@ -147,7 +156,7 @@ def make_fitter(name: str, K_true: int, seed: int) -> Any:
     raise ValueError(name)
 
 
-def evaluate(model: Any, data: dict[str, Any], seconds: float) -> dict[str, float]:
+def evaluate(model: Any, data: dict[str, Any], seconds: tuple[float, float]) -> dict[str, float]:
     pred = model.predict(data["X"])
     return {
         "K": int(np.sum(np.asarray(model.weights_) > 0.01)),
@@ -155,16 +164,18 @@ def evaluate(model: Any, data: dict[str, Any], seconds: float) -> dict[str, floa
         "ARI": adjusted_rand_score(data["y"], pred),
         "NMI": normalized_mutual_info_score(data["y"], pred),
         "ll": float(np.mean(model.score_samples(data["Xt"]))),
-        "time": seconds,
+        "time": seconds[0],
+        "cpu": seconds[1],
     }
 
 
-def timed_fit(model: Any, X: np.ndarray) -> float:
+def timed_fit(model: Any, X: np.ndarray) -> tuple[float, float]:
+    """Wall and process-CPU seconds of one fit (CPU time is less sensitive to other jobs on the shared cores)."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         model.fit(X)
-        return time.perf_counter() - t0
+        return time.perf_counter() - t0, time.process_time() - c0
 
 
 # ---------------------------------------------------------------------------------------------------------------------
@@ -185,6 +196,7 @@ def summarize(case: str, fitter: str, runs: list[dict[str, float]]) -> Row:
         "NMI": f"{np.median([r['NMI'] for r in runs]):.3f}",
         "ll": float(np.median([r["ll"] for r in runs])),
         "time": float(np.median([r["time"] for r in runs])),
+        "cpu": float(np.median([r["cpu"] for r in runs])),
         "ari_min": float(np.min(ari)),
         "ari_med": float(np.median(ari)),
         "Ks": [r["K"] for r in runs],
@@ -197,12 +209,13 @@ def run_static(case: str, make_data: Callable[[int], dict[str, Any]], fitters: l
     datasets = [make_data(s) for s in seeds]
     for fitter in fitters:
         runs = []
-        for seed, data in zip(seeds, datasets):
+        for seed, data in zip(seeds, datasets, strict=True):
             model = make_fitter(fitter, data["K"], seed)
             runs.append(evaluate(model, data, timed_fit(model, data["X"])))
         rows.append(summarize(case, fitter, runs))
-        print(f"  {case:14s} {fitter:10s} K {rows[-1]['K']:10s} ARI {rows[-1]['ARI']:14s} ll {rows[-1]['ll']:8.3f} "
-              f"t {rows[-1]['time']:.3f}s", flush=True)  # fmt: skip
+        r = rows[-1]
+        print(f"  {case:14s} {fitter:10s} K {r['K']:10s} ARI {r['ARI']:14s} ll {r['ll']:8.3f} t {r['time']:.3f}s "
+              f"cpu {r['cpu']:.3f}s", flush=True)  # fmt: skip
     return rows
 
 
@@ -274,8 +287,9 @@ def write_report(rows: list[Row], args: argparse.Namespace, wall: float, load: t
         "* bnpy rows are quoted from `shared/reference/dpmm_memovb.md` (their own data draws of the same cases on a "
         "similar 2-core machine; not re-run here).",
         "",
-        "| case | fitter | K (>1 %) | K (>0.5 %) | ARI med (min) | NMI | held-out ll/pt | time s | skbgm time / this |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| case | fitter | K (>1 %) | K (>0.5 %) | ARI med (min) | NMI | held-out ll/pt | wall s | CPU s "
+        "| skbgm wall / this |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     cases = list(dict.fromkeys(r["case"] for r in rows))
     for case in cases:
@@ -286,10 +300,11 @@ def write_report(rows: list[Row], args: argparse.Namespace, wall: float, load: t
                 same_kind = [p for p in peer if p["fitter"].split(" ", 1)[1:] == r["fitter"].split(" ", 1)[1:]] or peer
                 rel = f"{same_kind[0]['time'] / r['time']:.1f}x"
             lines.append(
-                f"| {case} | {r['fitter']} | {r['K']} | {r['K05']} | {r['ARI']} | {r['NMI']} | {r['ll']:.3f} | {r['time']:.3f} | {rel} |"
+                f"| {case} | {r['fitter']} | {r['K']} | {r['K05']} | {r['ARI']} | {r['NMI']} | {r['ll']:.3f} "
+                f"| {r['time']:.3f} | {r['cpu']:.3f} | {rel} |"
             )
         for fitter, (k, ari, ll, t) in BNPY.get(case, {}).items():
-            lines.append(f"| {case} | {fitter} (quoted) | {k} | | {ari} | | {ll:.3f} | {t:.2f} | |")
+            lines.append(f"| {case} | {fitter} (quoted) | {k} | | {ari} | | {ll:.3f} | {t:.2f} | | |")
     lines += ["", "## Targets (issue 4)", ""]
     lines += check_targets(rows)
     path.write_text("\n".join(lines) + "\n")
@@ -317,19 +332,22 @@ def check_targets(rows: list[Row]) -> list[str]:
         else:
             ok_k, k_txt = all(k == k_true for k in r["Ks"]), f"K {r['K']}"
         line(ok_k and r["ari_min"] >= 0.95,
-             f"{case}: {k_txt} (true {k_true}), ARI median {r['ari_med']:.3f}, worst seed {r['ari_min']:.3f} (>= 0.95)")  # fmt: skip
+             f"{case}: {k_txt} (true {k_true}), ARI median {r['ari_med']:.3f}, "
+             f"worst seed {r['ari_min']:.3f} (>= 0.95)")  # fmt: skip
     r = get("digits_D8")
     if r is not None:
         line(all(8 <= k <= 20 for k in r["Ks"]) and r["ari_min"] >= 0.46,
-             f"digits_D8: K {r['K']} in [8, 20], ARI median {r['ari_med']:.3f} worst {r['ari_min']:.3f} (>= 0.46)")  # fmt: skip
+             f"digits_D8: K {r['K']} in [8, 20], ARI median {r['ari_med']:.3f} "
+             f"worst {r['ari_min']:.3f} (>= 0.46)")  # fmt: skip
     r = get("melts_N4096", "ours warm")
     c = get("melts_N4096", "ours cold")
     if r is not None and c is not None:
-        line(r["time"] <= 0.15 and c["time"] <= 0.15,
-             f"melts_N4096: cold fit {c['time']:.3f} s, warm refit {r['time']:.3f} s (target about 0.15 s; bnpy ~1.5 s)")
+        line(max(r["time"], c["time"]) <= 0.15,
+             f"melts_N4096: cold fit {c['time']:.3f} s wall / {c['cpu']:.3f} s CPU, warm refit {r['time']:.3f} s wall / "
+             f"{r['cpu']:.3f} s CPU (target about 0.15 s; bnpy ~1.5 s)")  # fmt: skip
     r = get("sep_N100000")
     if r is not None:
-        line(r["time"] < 0.75, f"sep_N100000: {r['time']:.3f} s (< 0.75 s; bnpy_melts 7.2 s)")
+        line(r["time"] < 0.75, f"sep_N100000: {r['time']:.3f} s wall / {r['cpu']:.3f} s CPU (< 0.75 s; bnpy_melts 7.2 s)")
     ratio = ratio_to(rows, "sep_N20000", "ours", "skbgm")
     if ratio is not None:
         line(ratio >= 20, f"sep_N20000: {ratio:.1f}x faster than skbgm in this run (>= 20x)")
@@ -338,7 +356,9 @@ def check_targets(rows: list[Row]) -> list[str]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--quick", action="store_true", help="a fast subset: 2k/20k separated, single, grow, melts, digits; no 100k")
+    parser.add_argument(
+        "--quick", action="store_true", help="a fast subset: 2k/20k separated, single, grow, melts, digits; no 100k"
+    )
     parser.add_argument("--seeds", type=int, nargs="+", default=None, help="data/fitter seeds (default 0 1 2)")
     args = parser.parse_args(argv)
     args.seeds = args.seeds or [0, 1, 2]

@@ -164,7 +164,7 @@ def test_predict_proba_rows_sum_to_one_and_score_samples(fitted5):
     from scipy.stats import multivariate_normal
 
     ref = np.log(sum(w * multivariate_normal(m, np.diag(v)).pdf(X[:50])
-                     for w, m, v in zip(model.weights_, model.means_, model.covariances_)))  # fmt: skip
+                     for w, m, v in zip(model.weights_, model.means_, model.covariances_, strict=True)))  # fmt: skip
     np.testing.assert_allclose(s, ref, rtol=1e-8)
     assert model.score(X) == pytest.approx(np.mean(model.score_samples(X)))
 

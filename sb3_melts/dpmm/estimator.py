@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numbers
 import warnings
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -21,10 +22,51 @@ from sb3_melts.dpmm.elbo import (
 from sb3_melts.dpmm.memo import MemoState
 from sb3_melts.dpmm.moves import BirthSettings, delete_moves, merge_moves, sort_move, try_birth
 
-_POSITIVE_FLOATS = ("gamma0", "sF", "kappa0")
-_POSITIVE_INTS = ("n_batches", "n_laps", "n_fresh", "max_components", "birth_max_seed_points")
-_NON_NEGATIVE_INTS = ("birth_refine_steps", "birth_extend_steps", "birth_kmeans_iters", "max_merges_per_lap")
-_NON_NEGATIVE_FLOATS = ("birth_min_size", "birth_reactivate_change", "merge_tol", "delete_max_size")
+
+def _is_real(v: Any) -> bool:
+    return isinstance(v, numbers.Real) and not isinstance(v, bool) and bool(np.isfinite(v))
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, numbers.Integral) and not isinstance(v, bool)
+
+
+_POSITIVE = (lambda v: _is_real(v) and v > 0, "a positive finite number")
+_NON_NEGATIVE = (lambda v: _is_real(v) and v >= 0, "a non-negative finite number")
+_COUNT = (lambda v: _is_int(v) and v >= 1, "an integer >= 1")
+_STEPS = (lambda v: _is_int(v) and v >= 0, "an integer >= 0")
+_LAP = (_is_int, "an integer (a 1-based lap number)")
+
+# name -> (check, what a valid value is); used by the constructor, set_params, fit and load_state_dict
+_PARAM_CHECKS: dict[str, tuple[Callable[[Any], bool], str]] = {
+    "gamma0": _POSITIVE,
+    "sF": _POSITIVE,
+    "ecov_mat": (lambda v: v in ("eye", "covdata"), "'eye' or 'covdata'"),
+    "kappa0": _POSITIVE,
+    "nu0": (lambda v: v is None or (_is_real(v) and v > 0), "None or a positive finite number"),
+    "n_batches": _COUNT,
+    "n_laps": _COUNT,
+    "birth_start_lap": _LAP,
+    "birth_stop_lap": _LAP,
+    "merge_start_lap": _LAP,
+    "n_fresh": (lambda v: _is_int(v) and v >= 2, "an integer >= 2 (a birth replaces one component by n_fresh)"),
+    "birth_min_size": _NON_NEGATIVE,
+    "birth_min_resp": (lambda v: _is_real(v) and 0 <= v < 1, "a number in [0, 1)"),
+    "birth_kmeans_iters": _STEPS,
+    "birth_refine_steps": _STEPS,
+    "birth_extend_steps": _STEPS,
+    "birth_reactivate_change": _NON_NEGATIVE,
+    "birth_max_seed_points": _COUNT,
+    "merge_tol": _NON_NEGATIVE,
+    "max_merges_per_lap": _STEPS,
+    "delete_max_size": _NON_NEGATIVE,
+    "max_components": _COUNT,
+    "warm_start": (lambda v: isinstance(v, bool), "a bool"),
+    "random_state": (
+        lambda v: v is None or isinstance(v, np.random.Generator) or (_is_int(v) and v >= 0),
+        "None, a non-negative int or a numpy Generator",
+    ),
+}
 
 
 class DPMM:
@@ -130,12 +172,7 @@ class DPMM:
     # ----------------------------------------------------------------------------------------------------------------
     # parameters
     # ----------------------------------------------------------------------------------------------------------------
-    _PARAM_NAMES = (
-        "gamma0", "sF", "ecov_mat", "kappa0", "nu0", "n_batches", "n_laps", "birth_start_lap", "birth_stop_lap",
-        "merge_start_lap", "n_fresh", "birth_min_size", "birth_min_resp", "birth_kmeans_iters", "birth_refine_steps",
-        "birth_extend_steps", "birth_reactivate_change", "birth_max_seed_points", "merge_tol", "max_merges_per_lap", "delete_max_size",
-        "max_components", "warm_start", "random_state",
-    )  # fmt: skip
+    _PARAM_NAMES = tuple(_PARAM_CHECKS)
 
     def get_params(self, deep: bool = True) -> dict[str, Any]:
         """Constructor parameters (scikit-learn convention)."""
@@ -151,42 +188,10 @@ class DPMM:
         return self
 
     def _check_params(self) -> None:
-        def is_real(v: Any) -> bool:
-            return isinstance(v, numbers.Real) and not isinstance(v, bool) and np.isfinite(v)
-
-        for name in _POSITIVE_FLOATS:
-            v = getattr(self, name)
-            if not (is_real(v) and v > 0):
-                raise ValueError(f"{name} must be a positive finite number, got {v!r}")
-        for name in _NON_NEGATIVE_FLOATS:
-            v = getattr(self, name)
-            if not (is_real(v) and v >= 0):
-                raise ValueError(f"{name} must be a non-negative finite number, got {v!r}")
-        for name in _POSITIVE_INTS:
-            v = getattr(self, name)
-            if not (isinstance(v, numbers.Integral) and not isinstance(v, bool) and v >= 1):
-                raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
-        for name in _NON_NEGATIVE_INTS:
-            v = getattr(self, name)
-            if not (isinstance(v, numbers.Integral) and not isinstance(v, bool) and v >= 0):
-                raise ValueError(f"{name} must be an integer >= 0, got {v!r}")
-        for name in ("birth_start_lap", "birth_stop_lap", "merge_start_lap"):
-            v = getattr(self, name)
-            if not (isinstance(v, numbers.Integral) and not isinstance(v, bool)):
-                raise ValueError(f"{name} must be an integer (a 1-based lap number), got {v!r}")
-        if not (is_real(self.birth_min_resp) and 0 <= self.birth_min_resp < 1):
-            raise ValueError(f"birth_min_resp must be in [0, 1), got {self.birth_min_resp!r}")
-        if self.n_fresh < 2:
-            raise ValueError(f"n_fresh must be >= 2 (a birth replaces one component by n_fresh), got {self.n_fresh!r}")
-        if self.nu0 is not None and not (is_real(self.nu0) and self.nu0 > 0):
-            raise ValueError(f"nu0 must be None or a positive finite number, got {self.nu0!r}")
-        if self.ecov_mat not in ("eye", "covdata"):
-            raise ValueError(f"ecov_mat must be 'eye' or 'covdata', got {self.ecov_mat!r}")
-        if not isinstance(self.warm_start, bool):
-            raise ValueError(f"warm_start must be a bool, got {self.warm_start!r}")
-        rs = self.random_state
-        if not (rs is None or isinstance(rs, np.random.Generator) or (isinstance(rs, numbers.Integral) and rs >= 0)):
-            raise ValueError(f"random_state must be None, a non-negative int or a numpy Generator, got {rs!r}")
+        for name, (is_valid, valid) in _PARAM_CHECKS.items():
+            value = getattr(self, name)
+            if not is_valid(value):
+                raise ValueError(f"{name} must be {valid}, got {value!r}")
 
     def _birth_settings(self) -> BirthSettings:
         return BirthSettings(
@@ -338,9 +343,12 @@ class DPMM:
         self._next_uid += count
         return out
 
-    def _births_on_batch(self, state: MemoState, b: int, cfg: BirthSettings, rng: np.random.Generator, record: Any) -> None:
+    def _births_on_batch(
+        self, state: MemoState, b: int, cfg: BirthSettings, rng: np.random.Generator, record: Callable[[], None]
+    ) -> None:
         """Offer a birth to every eligible component of batch b, biggest first (bnpy's target planning)."""
-        eligible = [int(u) for u, nb in sorted(zip(state.uids, state.Nb[b]), key=lambda t: -t[1]) if nb >= cfg.min_size]
+        by_size = np.argsort(-state.Nb[b], kind="stable")
+        eligible = [int(state.uids[j]) for j in by_size if state.Nb[b, j] >= cfg.min_size]
         for uid in eligible:
             if state.n_components >= cfg.max_components:
                 break
@@ -483,7 +491,7 @@ class DPMM:
         missing = [k for k in required if k not in state]
         if missing:
             raise ValueError(f"state dict is missing keys {missing}; it must come from DPMM.state_dict()")
-        params = {k[len("param_"):]: v for k, v in state.items() if k.startswith("param_")}
+        params = {k[len("param_") :]: v for k, v in state.items() if k.startswith("param_")}
         rs = params.pop("random_state", None)
         for k, v in params.items():
             if k in self._PARAM_NAMES:
@@ -527,5 +535,7 @@ class DPMM:
     def __repr__(self) -> str:
         defaults = DPMM.__new__(DPMM)
         DPMM.__init__(defaults)
-        changed = [f"{k}={v!r}" for k, v in self.get_params().items() if v is not getattr(defaults, k) and v != getattr(defaults, k)]
+        changed = [
+            f"{k}={v!r}" for k, v in self.get_params().items() if v is not getattr(defaults, k) and v != getattr(defaults, k)
+        ]
         return f"DPMM({', '.join(changed)})"

@@ -59,9 +59,7 @@ def _sample_index(p: np.ndarray, rng: np.random.Generator) -> int:
     return int(min(np.searchsorted(c, rng.random() * c[-1], side="right"), len(p) - 1))
 
 
-def weighted_kmeans(
-    Z: np.ndarray, w: np.ndarray, n_clusters: int, n_iter: int, rng: np.random.Generator
-) -> np.ndarray:
+def weighted_kmeans(Z: np.ndarray, w: np.ndarray, n_clusters: int, n_iter: int, rng: np.random.Generator) -> np.ndarray:
     """
     Weighted k-means++ seeding followed by Lloyd iterations (the cheap proposal of a birth).
 
@@ -99,8 +97,14 @@ def weighted_kmeans(
 
 
 def _restricted_resp(
-    X: np.ndarray, X2: np.ndarray, r_target: np.ndarray, prior: NormalGammaPrior, gamma0: float, N: np.ndarray,
-    Sx: np.ndarray, Sxx: np.ndarray,
+    X: np.ndarray,
+    X2: np.ndarray,
+    r_target: np.ndarray,
+    prior: NormalGammaPrior,
+    gamma0: float,
+    N: np.ndarray,
+    Sx: np.ndarray,
+    Sxx: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Restricted local step: redistribute each point's target responsibility over the new components only."""
     post = global_step(prior, gamma0, N, Sx, Sxx)
@@ -143,144 +147,189 @@ def try_birth(state: MemoState, k: int, b: int, cfg: BirthSettings, rng: np.rand
     :param next_uid: first free component uid
     :return: the number of components added (0 when rejected)
     """
-    prior, gamma0 = state.prior, state.gamma0
-    budget = cfg.max_components - state.n_components + 1
-    n_fresh = min(cfg.n_fresh, budget)
+    n_fresh = min(cfg.n_fresh, cfg.max_components - state.n_components + 1)
     if n_fresh < 2:
         return 0
+    seeded = _seed_on_batch(state, k, b, n_fresh, cfg, rng)
+    if seeded is None:
+        return 0
+    target = _TargetAtoms(state, k)
+    RA = _extend_to_target(state, target, *seeded, cfg, rng)
+    if RA is None:
+        return 0
+    RA, stats, L_prop = _cleanup(RA, target, _ProposalScore(state, k, target))
+    if not L_prop > state.L:
+        return 0
+    return _accept_birth(state, k, target, RA, stats, next_uid)
+
+
+def _seed_on_batch(
+    state: MemoState, k: int, b: int, n_fresh: int, cfg: BirthSettings, rng: np.random.Generator
+) -> tuple[np.ndarray, tuple[np.ndarray, ...]] | None:
+    """k-means++ seeds on the target's atoms in batch b, refined there; returns (atom weights, new components' stats)."""
     sl = state.batch(b)
     rb = state.R[sl, k]
     seed_mask = rb > cfg.min_resp
     w = rb[seed_mask]
     if w.size < 2 or w.sum() < cfg.min_size:
-        return 0
+        return None
     Xb, X2b = state.X[sl][seed_mask], state.X2[sl][seed_mask]
     if w.size > cfg.max_seed_points:
         # The seed only has to find the modes; its refinement on all of the target's points comes later.
         pick = rng.choice(w.size, cfg.max_seed_points, replace=False)
         w, Xb, X2b = w[pick], Xb[pick], X2b[pick]
-    scale = np.sqrt(state.post.expected_var[k])
-    labels = weighted_kmeans(Xb / scale, w, n_fresh, cfg.kmeans_iters, rng)
+    labels = weighted_kmeans(Xb / np.sqrt(state.post.expected_var[k]), w, n_fresh, cfg.kmeans_iters, rng)
     if labels.max() < 1:
-        return 0
-    r = w[:, None] * np.eye(labels.max() + 1)[labels]
-    stats = _weighted_stats(r, Xb, X2b)
-    # Refinement on the batch: the new components are fitted to their share of the target's atoms.
+        return None
+    stats = _weighted_stats(w[:, None] * np.eye(labels.max() + 1)[labels], Xb, X2b)
     for _ in range(cfg.refine_steps):
         keep = stats[0] > 1.0
         if keep.sum() < 2:
-            return 0
-        stats = tuple(s[keep] for s in stats)
-        r, _ = _restricted_resp(Xb, X2b, w, prior, gamma0, *stats)
+            return None
+        r = _restricted_resp(Xb, X2b, w, state.prior, state.gamma0, *(s[keep] for s in stats))[0]
         stats = _weighted_stats(r, Xb, X2b)
+    return w, stats
 
-    # Extension to every point of the target in the whole data set.
-    atoms = np.flatnonzero(state.R[:, k] > EXTEND_MIN_RESP)
-    rA = state.R[atoms, k]
-    XA, X2A = state.X[atoms], state.X2[atoms]
-    # What the remainder (points below EXTEND_MIN_RESP) holds of the target: it stays on one new component as a whole.
-    rem_N = max(state.N[k] - rA.sum(), 0.0)
-    rem_Sx = state.Sx[k] - rA @ XA
-    rem_Sxx = np.maximum(state.Sxx[k] - rA @ X2A, 0.0)
-    h_atoms = -np.sum(rA * np.log(np.maximum(rA, 1e-300)))
-    rem_H = max(state.H[k] - h_atoms, 0.0)
-    # The intermediate extension steps run on a random subset of the target's points (its statistics scaled up to the
-    # whole target); the last step runs on all of them, so the proposal that is judged is exact.
+
+class _TargetAtoms:
+    """The target's points with responsibility above EXTEND_MIN_RESP, and what the rest of its mass holds."""
+
+    def __init__(self, state: MemoState, k: int) -> None:
+        self.rows = np.flatnonzero(state.R[:, k] > EXTEND_MIN_RESP)
+        self.r = state.R[self.rows, k]
+        self.X, self.X2 = state.X[self.rows], state.X2[self.rows]
+        h_atoms = -np.sum(self.r * np.log(self.r))
+        # The remainder stays, as a whole, on one new component (the largest): exact, and no pass over all N points.
+        self.rem = (
+            max(state.N[k] - self.r.sum(), 0.0),
+            state.Sx[k] - self.r @ self.X,
+            np.maximum(state.Sxx[k] - self.r @ self.X2, 0.0),
+            max(state.H[k] - h_atoms, 0.0),
+        )
+
+
+def _extend_to_target(
+    state: MemoState,
+    target: _TargetAtoms,
+    w: np.ndarray,
+    stats: tuple[np.ndarray, ...],
+    cfg: BirthSettings,
+    rng: np.random.Generator,
+) -> np.ndarray | None:
+    """
+    Restricted steps over the whole target: the intermediate ones on a random subset of its points (statistics scaled
+    up to the whole target), the last one on all of them, so the proposal that is judged is exact.
+    """
+    prior, gamma0 = state.prior, state.gamma0
+    r_all = target.r
     n_sub = 4 * cfg.max_seed_points
-    sub = rng.choice(atoms.size, n_sub, replace=False) if atoms.size > n_sub else np.arange(atoms.size)
-    XS, X2S, rS = XA[sub], X2A[sub], rA[sub]
-    frac = max(rA.sum(), 1e-12) / max(w.sum(), 1e-12)
-    stats = (stats[0] * frac, stats[1] * frac, stats[2] * frac)
-    frac_sub = max(rA.sum(), 1e-12) / max(rS.sum(), 1e-12)
+    sub = rng.choice(r_all.size, n_sub, replace=False) if r_all.size > n_sub else np.arange(r_all.size)
+    XS, X2S, rS = target.X[sub], target.X2[sub], r_all[sub]
+    frac = max(r_all.sum(), 1e-12) / max(w.sum(), 1e-12)
+    stats = tuple(s * frac for s in stats)
+    frac_sub = max(r_all.sum(), 1e-12) / max(rS.sum(), 1e-12)
     for _ in range(cfg.extend_steps - 1):
         keep = stats[0] >= cfg.min_size
         if keep.sum() < 2:
-            return 0
-        stats = tuple(s[keep] for s in stats)
-        RS, _ = _restricted_resp(XS, X2S, rS, prior, gamma0, *stats)
+            return None
+        RS = _restricted_resp(XS, X2S, rS, prior, gamma0, *(s[keep] for s in stats))[0]
         stats = tuple(s * frac_sub for s in _weighted_stats(RS, XS, X2S))
     while True:
         keep = stats[0] >= cfg.min_size
         if keep.sum() < 2:
-            return 0
-        stats = tuple(s[keep] for s in stats)
-        RA, log_S = _restricted_resp(XA, X2A, rA, prior, gamma0, *stats)
-        stats = _weighted_stats(RA, XA, X2A)
+            return None
+        RA = _restricted_resp(target.X, target.X2, r_all, prior, gamma0, *(s[keep] for s in stats))[0]
+        stats = _weighted_stats(RA, target.X, target.X2)
         if np.all(stats[0] >= cfg.min_size):
-            break
-    J = RA.shape[1]
-    H_new = -np.sum(RA * (np.log(rA)[:, None] + log_S), axis=0)
+            return RA
 
-    others = np.delete(np.arange(state.n_components), k)
-    rem = (rem_N, rem_Sx, rem_Sxx, rem_H)
 
-    # L_data and L_entropy are sums over components: the rows kept from the current state contribute constants.
-    post_o = state.post
-    c_o = log_normalizer(post_o.nu[others], post_o.beta[others], post_o.kappa[others])
-    c0 = float(log_normalizer(np.array([prior.nu]), prior.beta[None, :], np.array([prior.kappa]))[0])
-    const = float(np.sum(c0 - c_o) - 0.5 * prior.dim * LOG_2PI * np.sum(state.N[others]) + np.sum(state.H[others]))
-    N_others = state.N[others]
+class _ProposalScore:
+    """
+    Whole-data ELBO of "component k replaced by new components" from the new components' statistics.
 
-    def proposal(st: tuple[np.ndarray, ...]) -> float:
-        Nn, Sxn, Sxxn, Hn = (s.copy() for s in st)
-        j_rem = int(np.argmax(Nn))
-        for arr, r_ in zip((Nn, Sxn, Sxxn, Hn), rem):
-            arr[j_rem] += r_
-        post_n = global_step(prior, gamma0, Nn, Sxn, Sxxn)
-        data_n = np.sum(c0 - log_normalizer(post_n.nu, post_n.beta, post_n.kappa)) - 0.5 * prior.dim * LOG_2PI * np.sum(Nn)
-        N_all = np.concatenate((N_others, Nn))
-        return const + float(data_n) + float(np.sum(Hn)) + float(elbo_alloc(-np.sort(-N_all), gamma0))
+    L_data and L_entropy are sums over components, so the kept rows contribute a constant; L_alloc is evaluated with
+    all components sorted by size (the order the state is put in on acceptance).
+    """
 
-    st = (*_weighted_stats(RA, XA, X2A), H_new)
-    L_prop = proposal(st)
-    # Cleanup: greedily merge pairs of new components while that raises the ELBO (exact merged entropy on the atoms).
-    while J > 2:
+    def __init__(self, state: MemoState, k: int, target: _TargetAtoms) -> None:
+        prior, post = state.prior, state.post
+        others = np.delete(np.arange(state.n_components), k)
+        self.prior, self.gamma0, self.rem = prior, state.gamma0, target.rem
+        self.c0 = float(log_normalizer(np.array([prior.nu]), prior.beta[None, :], np.array([prior.kappa]))[0])
+        c_o = log_normalizer(post.nu[others], post.beta[others], post.kappa[others])
+        self.N_others = state.N[others]
+        self.const = float(np.sum(self.c0 - c_o) - 0.5 * prior.dim * LOG_2PI * np.sum(self.N_others) + np.sum(state.H[others]))
+
+    def with_remainder(self, stats: tuple[np.ndarray, ...]) -> tuple[np.ndarray, ...]:
+        out = tuple(s.copy() for s in stats)
+        j_rem = int(np.argmax(out[0]))
+        for arr, extra in zip(out, self.rem, strict=True):
+            arr[j_rem] += extra
+        return out
+
+    def __call__(self, stats: tuple[np.ndarray, ...]) -> float:
+        Nn, Sxn, Sxxn, Hn = self.with_remainder(stats)
+        post_n = global_step(self.prior, self.gamma0, Nn, Sxn, Sxxn)
+        c_n = log_normalizer(post_n.nu, post_n.beta, post_n.kappa)
+        data_n = float(np.sum(self.c0 - c_n) - 0.5 * self.prior.dim * LOG_2PI * np.sum(Nn))
+        alloc = float(elbo_alloc(-np.sort(-np.concatenate((self.N_others, Nn))), self.gamma0))
+        return self.const + data_n + float(np.sum(Hn)) + alloc
+
+
+def _cleanup(RA: np.ndarray, target: _TargetAtoms, score: _ProposalScore) -> tuple[np.ndarray, tuple[np.ndarray, ...], float]:
+    """Greedily merge pairs of new components while that raises the ELBO (exact merged entropy on the atoms)."""
+    H = -np.sum(RA * np.log(np.maximum(RA, 1e-300)), axis=0)
+    stats = (*_weighted_stats(RA, target.X, target.X2), H)
+    L_prop = score(stats)
+    while RA.shape[1] > 2:
         best_L, best = L_prop, None
-        for i in range(J):
-            for j in range(i + 1, J):
-                st_m = tuple(np.delete(s, j, axis=0) for s in st)
-                for s_m, s in zip(st_m, st):
+        for i in range(RA.shape[1]):
+            for j in range(i + 1, RA.shape[1]):
+                st_m = tuple(np.delete(s, j, axis=0) for s in stats)
+                for s_m, s in zip(st_m, stats, strict=True):
                     s_m[i] = s[i] + s[j]
                 # merging never raises the entropy: with H_i + H_j kept this is an upper bound of the merged ELBO
-                if not proposal(st_m) > best_L:
+                if not score(st_m) > best_L:
                     continue
                 merged = RA[:, i] + RA[:, j]
                 st_m[3][i] = -np.sum(merged * np.log(np.maximum(merged, 1e-300)))
-                L_m = proposal(st_m)
+                L_m = score(st_m)
                 if L_m > best_L:
                     best_L, best = L_m, (i, j, st_m)
         if best is None:
             break
-        i, j, st = best
+        i, j, stats = best
         L_prop = best_L
         merged = RA[:, i] + RA[:, j]
         RA = np.delete(RA, j, axis=1)
         RA[:, i] = merged
-        J -= 1
+    return RA, stats, L_prop
 
-    if not L_prop > state.L:
-        return 0
 
-    # Accept: the remainder component takes column k (its non-atom rows keep their responsibility), the others are
-    # appended; then the whole state is put in decreasing-size order, as the proposal was evaluated.
-    j_rem = int(np.argmax(st[0]))
-    new_cols = [j for j in range(J) if j != j_rem]
-    R = state.R
-    R[atoms, k] = RA[:, j_rem]
-    extra = np.zeros((R.shape[0], len(new_cols)))
-    extra[atoms] = RA[:, new_cols]
-    state.R = np.ascontiguousarray(np.hstack((R, extra)))
-    state.uids = np.concatenate((state.uids, np.arange(next_uid, next_uid + len(new_cols))))
-    B = state.n_batches
-    D = state.X.shape[1]
-    state.Nb = np.hstack((state.Nb, np.zeros((B, len(new_cols)))))
-    state.Sxb = np.concatenate((state.Sxb, np.zeros((B, len(new_cols), D))), axis=1)
-    state.Sxxb = np.concatenate((state.Sxxb, np.zeros((B, len(new_cols), D))), axis=1)
-    state.Hb = np.hstack((state.Hb, np.zeros((B, len(new_cols)))))
-    cols = np.concatenate(([k], np.arange(state.n_components - len(new_cols), state.n_components)))
-    _recompute_columns(state, cols)
+def _accept_birth(
+    state: MemoState, k: int, target: _TargetAtoms, RA: np.ndarray, stats: tuple[np.ndarray, ...], next_uid: int
+) -> int:
+    """
+    Write an accepted proposal: the remainder component takes column k (its non-atom rows keep their
+    responsibility), the others are appended, and the state is put in decreasing-size order, as it was evaluated.
+    """
+    j_rem = int(np.argmax(stats[0]))
+    new_cols = [j for j in range(RA.shape[1]) if j != j_rem]
+    n_new = len(new_cols)
+    state.R[target.rows, k] = RA[:, j_rem]
+    extra = np.zeros((state.R.shape[0], n_new))
+    extra[target.rows] = RA[:, new_cols]
+    state.R = np.ascontiguousarray(np.hstack((state.R, extra)))
+    state.uids = np.concatenate((state.uids, np.arange(next_uid, next_uid + n_new)))
+    B, D = state.n_batches, state.X.shape[1]
+    state.Nb = np.hstack((state.Nb, np.zeros((B, n_new))))
+    state.Sxb = np.concatenate((state.Sxb, np.zeros((B, n_new, D))), axis=1)
+    state.Sxxb = np.concatenate((state.Sxxb, np.zeros((B, n_new, D))), axis=1)
+    state.Hb = np.hstack((state.Hb, np.zeros((B, n_new))))
+    _recompute_columns(state, np.concatenate(([k], np.arange(state.n_components - n_new, state.n_components))))
     state.permute(state.sorted_order())
-    return len(new_cols)
+    return n_new
 
 
 def _recompute_columns(state: MemoState, cols: np.ndarray) -> None:
@@ -399,8 +448,12 @@ def delete_moves(state: MemoState, max_size: float, tol: float) -> int:
         if rows.size:
             post = state.post
             sub = type(post)(
-                nu=post.nu[others], kappa=post.kappa[others], m=post.m[others], beta=post.beta[others],
-                eta1=post.eta1[others], eta0=post.eta0[others],
+                nu=post.nu[others],
+                kappa=post.kappa[others],
+                m=post.m[others],
+                beta=post.beta[others],
+                eta1=post.eta1[others],
+                eta0=post.eta0[others],
             )
             log_p = expected_loglik(state.X[rows], sub, state.X2[rows]) + expected_log_pi(sub.eta1, sub.eta0)[None, :]
             S, _ = normalize_log_rows(log_p)
@@ -411,7 +464,8 @@ def delete_moves(state: MemoState, max_size: float, tol: float) -> int:
         dN = dR.sum(0)
         dSx = dR.T @ state.X[rows]
         dSxx = dR.T @ state.X2[rows]
-        dH = -np.sum(R_new * np.log(np.maximum(R_new, 1e-300)), axis=0) + np.sum(R_old * np.log(np.maximum(R_old, 1e-300)), axis=0)
+        dH = -np.sum(R_new * np.log(np.maximum(R_new, 1e-300)), axis=0)
+        dH += np.sum(R_old * np.log(np.maximum(R_old, 1e-300)), axis=0)
         if tail.size:
             # Screen without the tail (its mass is below DELETE_TAIL_RESP per point): hopeless deletes of big,
             # well-separated components stop here without touching the other N - |support| rows.
