@@ -32,12 +32,15 @@ class VAEClusterer(ABC):
     A convolutional VAE whose latent space is clustered by its prior (scikit-learn style estimator).
 
     :param latent_dim: dimension of z
-    :param beta: weight of the KL term against the per-image reconstruction loss
+    :param beta: weight of the KL term against the per-image reconstruction loss (a sum over pixels). With the
+        squared error, beta = 2 sigma^2 of a Gaussian pixel likelihood: 0.02 is sigma = 0.1 on [0, 1] pixels
     :param learning_rate: Adam learning rate
     :param batch_size: mini-batch size
     :param epochs: epochs run by :meth:`fit` when it is not given ``epochs``
-    :param warmup_epochs: epochs trained against N(0, I) before the prior is first updated; 1 is Algorithm 1 (the
-        mixture is fitted at the end of the first epoch)
+    :param warmup_epochs: epochs trained against N(0, I) before the prior is first updated. 1 is Algorithm 1 as
+        printed (the mixture is fitted at the end of the first epoch); on digits the first epochs' latents carry no
+        cluster structure yet, the first fit then finds one cluster and the KL to it keeps the latents that way, so
+        the default trains 10 epochs as a plain VAE first
     :param recon_loss: ``"mse"`` (the paper: sum of squared errors per image) or ``"bce"`` (binary cross-entropy)
     :param channels: channels of the two conv layers
     :param hidden_dim: width of the fully connected layers
@@ -52,11 +55,11 @@ class VAEClusterer(ABC):
     def __init__(
         self,
         latent_dim: int = 10,
-        beta: float = 1.0,
+        beta: float = 0.02,
         learning_rate: float = 1e-3,
-        batch_size: int = 128,
-        epochs: int = 50,
-        warmup_epochs: int = 1,
+        batch_size: int = 32,
+        epochs: int = 60,
+        warmup_epochs: int = 10,
         recon_loss: Literal["mse", "bce"] = "mse",
         channels: tuple[int, int] = (32, 64),
         hidden_dim: int = 256,

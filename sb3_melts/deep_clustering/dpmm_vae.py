@@ -11,6 +11,13 @@ from sb3_melts.deep_clustering.base import VAEClusterer
 from sb3_melts.task_inference.priors import DPMMPrior
 
 
+#: DPMM settings that differ from :class:`sb3_melts.dpmm.DPMM`'s MELTS defaults. The VAE's latents have unit scale
+#: (N(0, I) warm-up), and sF, the prior's expected cluster variance per dimension, must be of the order of a digit's
+#: spread in that space: at MELTS's sF = 0.1 the DPMM merges digits (K ~ 10 on digits), at 0.3 it keeps 2-3
+#: sub-clusters per digit as in the paper's Fig. 9.
+DEFAULT_DPMM_KWARGS: dict[str, Any] = {"sF": 0.3}
+
+
 class DPMMVAE(VAEClusterer):
     """
     Simultaneous representation learning and clustering with a DPMM prior.
@@ -21,7 +28,8 @@ class DPMMVAE(VAEClusterer):
     weighted by the responsibilities (``"soft"``, eq. 29); the responsibilities are constants.
 
     :param kl_assignment: ``"soft"`` or ``"hard"``
-    :param dpmm_kwargs: keyword arguments of :class:`sb3_melts.dpmm.DPMM` (e.g. ``gamma0``, ``sF``)
+    :param dpmm_kwargs: keyword arguments of :class:`sb3_melts.dpmm.DPMM` (e.g. ``gamma0``, ``sF``), on top of
+        :data:`DEFAULT_DPMM_KWARGS`
     :param kwargs: the VAE and training arguments of :class:`~sb3_melts.deep_clustering.base.VAEClusterer`
     """
 
@@ -37,7 +45,7 @@ class DPMMVAE(VAEClusterer):
         if kl_assignment not in ("soft", "hard"):
             raise ValueError(f"kl_assignment must be 'soft' or 'hard', got {kl_assignment!r}")
         self.kl_assignment = kl_assignment
-        self.dpmm_kwargs = dict(dpmm_kwargs or {})
+        self.dpmm_kwargs = {**DEFAULT_DPMM_KWARGS, **(dpmm_kwargs or {})}
         self.prior_: DPMMPrior | None = None
 
     def _build_prior(self) -> None:

@@ -27,13 +27,14 @@ METHODS: dict[str, tuple[type[VAEClusterer], dict[str, Any]]] = {
     "gmvae10": (GMVAE, {"n_components": 10}),
 }
 
-#: VAE and DPMM settings tuned on sklearn digits (see docs/deep_clustering.md); every method shares the VAE ones
+#: VAE settings tuned on sklearn digits (see docs/deep_clustering.md), shared by every method; they are also the
+#: constructors' defaults
 DIGITS_DEFAULTS: dict[str, Any] = {
     "latent_dim": 10,
     "beta": 0.02,
     "learning_rate": 1e-3,
-    "batch_size": 128,
-    "warmup_epochs": 1,
+    "batch_size": 32,
+    "warmup_epochs": 10,
 }
 
 
