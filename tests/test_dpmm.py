@@ -213,6 +213,13 @@ def test_non_finite_input_raises(bad):
         DPMM().fit(X)
 
 
+def test_huge_values_raise_instead_of_overflowing():
+    X, _ = blobs(20, CENTERS5[:2])
+    X[0, 0] = 1e200
+    with pytest.raises(ValueError, match="rescale"):
+        DPMM().fit(X)
+
+
 def test_wrong_shapes_raise(fitted5):
     model, _, _ = fitted5
     with pytest.raises(ValueError, match="2-D"):

@@ -23,6 +23,9 @@ from sb3_melts.dpmm.memo import MemoState
 from sb3_melts.dpmm.moves import BirthSettings, delete_moves, merge_moves, sort_move, try_birth
 
 
+_MAX_ABS = 1e100
+
+
 def _is_real(v: Any) -> bool:
     return isinstance(v, numbers.Real) and not isinstance(v, bool) and bool(np.isfinite(v))
 
@@ -230,6 +233,9 @@ class DPMM:
         if not np.all(np.isfinite(X)):
             bad = int(np.sum(~np.isfinite(X).all(axis=1)))
             raise ValueError(f"X contains NaN or infinity ({bad} of {X.shape[0]} rows); clean the input first")
+        if np.max(np.abs(X)) > _MAX_ABS:
+            # squares (the sufficient statistics) would overflow float64
+            raise ValueError(f"X has values of magnitude above {_MAX_ABS:g}; rescale the data before fitting")
         if self._post is not None and (not fitting or self.warm_start) and X.shape[1] != self.n_features_in_:
             raise ValueError(
                 f"X has {X.shape[1]} features, but this DPMM was fitted with {self.n_features_in_} features"
