@@ -103,7 +103,8 @@ def main(argv: list[str] | None = None) -> int:
             s = r.test_scores
             print(
                 f"seed {seed} {name:16s} K {s['n_clusters']:3d}  hungarian {100 * s['hungarian_accuracy']:5.1f}  "
-                f"many-to-one {100 * s['many_to_one_accuracy']:5.1f}  NMI {s['nmi']:.3f}  ARI {s['ari']:.3f}  {r.seconds:6.1f}s",
+                f"many-to-one {100 * s['many_to_one_accuracy']:5.1f}  NMI {s['nmi']:.3f}  ARI {s['ari']:.3f}  "
+                f"{r.seconds:6.1f}s",
                 flush=True,
             )
         seed_seconds[seed] = time.perf_counter() - t_seed
@@ -121,7 +122,8 @@ def main(argv: list[str] | None = None) -> int:
         plot_dynamic_classes(
             curves,
             out / "dynamic_classes.png",
-            title=f"digits, classes 3 -> 5 -> 7 -> 10 at epochs {switch[0]}/{switch[1]}/{switch[2]} (test set, seed {seeds[0]})",
+            title=f"digits, classes 3 -> 5 -> 7 -> 10 at epochs {switch[0]}/{switch[1]}/{switch[2]} "
+            f"(test set, seed {seeds[0]})",
         )
         (out / "dynamic_classes.json").write_text(json.dumps({"switch_epochs": switch, "curves": curves}))
 
@@ -154,7 +156,8 @@ def main(argv: list[str] | None = None) -> int:
             f"{np.mean(r['seconds']):.0f} | {PAPER_TABLE_I.get(method, '') if 'hard' not in name else ''} |"
         )
     lines.append("")
-    lines.append("Wall time per seed (all methods): " + ", ".join(f"seed {s}: {t / 60:.1f} min" for s, t in seed_seconds.items()))
+    per_seed = ", ".join(f"seed {s}: {t / 60:.1f} min" for s, t in seed_seconds.items())
+    lines.append(f"Wall time per seed (all methods): {per_seed}")
     if dp is not None and baselines:
         best_h = max(baselines, key=lambda n: np.mean(rows[n]["hungarian_accuracy"]))
         best_m = max(baselines, key=lambda n: np.mean(rows[n]["many_to_one_accuracy"]))
@@ -181,7 +184,7 @@ def main(argv: list[str] | None = None) -> int:
             "",
             "## Dynamic classes (paper Fig. 12)",
             "",
-            f"![dynamic classes](dynamic_classes.png)  ",
+            "![dynamic classes](dynamic_classes.png)  ",
             f"{args.dynamic_epochs} epochs; classes 0-2, then 0-4, 0-6, 0-9 from epochs {switch[0] + 1}, {switch[1] + 1}, "
             f"{switch[2] + 1}; after every epoch the test images of the classes seen so far are clustered. "
             f"Run time {dyn_seconds / 60:.1f} min (seed {seeds[0]}).",
@@ -192,7 +195,8 @@ def main(argv: list[str] | None = None) -> int:
         ends = [switch[0] - 1, switch[1] - 1, switch[2] - 1, args.dynamic_epochs - 1]
         for method, rs in curves.items():
             cells = [
-                f"K {rs[e]['n_clusters']}: m2o {100 * rs[e]['many_to_one_accuracy']:.0f} / hung {100 * rs[e]['hungarian_accuracy']:.0f}"
+                f"K {rs[e]['n_clusters']}: m2o {100 * rs[e]['many_to_one_accuracy']:.0f} / "
+                f"hung {100 * rs[e]['hungarian_accuracy']:.0f}"
                 for e in ends
             ]
             lines.append(f"| {method} | " + " | ".join(cells) + " |")

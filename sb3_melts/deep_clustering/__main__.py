@@ -74,7 +74,8 @@ def _load(args: argparse.Namespace) -> tuple[ImageDataset, ImageDataset | None]:
 def format_scores(method: str, scores: dict[str, Any], split: str) -> str:
     """One human-readable line of scores."""
     if "accuracy" not in scores:
-        return f"{method:10s} {split:5s}  K={scores['n_clusters']} ({scores['n_clusters_used']} used)  [no labels: metrics skipped]"
+        used = scores["n_clusters_used"]
+        return f"{method:10s} {split:5s}  K={scores['n_clusters']} ({used} used)  [no labels: metrics skipped]"
     kind = scores["accuracy_kind"]
     why = "K == classes" if kind == "hungarian" else f"K={scores['n_clusters_used']} != {scores['n_classes']} classes"
     return (
@@ -106,12 +107,18 @@ def _plot_run(result: Any, data: ImageDataset, out: Path, seed: int) -> list[Pat
     name = result.method.replace("+", "_")
     paths = [
         plot_tsne(
-            latents, out / f"tsne_{name}.png", labels=data.labels, clusters=clusters, title=f"{result.method} latents", seed=seed
+            latents,
+            out / f"tsne_{name}.png",
+            labels=data.labels,
+            clusters=clusters,
+            title=f"{result.method} latents",
+            seed=seed,
         )
     ]
     weights = model.cluster_distributions()[0]
     samples = model.sample(n_per_cluster=10, seed=seed)
-    paths.append(plot_cluster_samples(samples, out / f"samples_{name}.png", weights, f"{result.method}: decoded samples per cluster"))
+    title = f"{result.method}: decoded samples per cluster"
+    paths.append(plot_cluster_samples(samples, out / f"samples_{name}.png", weights, title))
     return paths
 
 
@@ -122,7 +129,8 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     train, test = _load(args)
     kwargs = _model_kwargs(args)
-    print(f"dataset {args.dataset}: {len(train)} train / {len(test) if test is not None else 0} test images of {train.image_shape}")
+    n_test = len(test) if test is not None else 0
+    print(f"dataset {args.dataset}: {len(train)} train / {n_test} test images of {train.image_shape}")
     if train.labels is None:
         print("The data have no labels: training is unsupervised; accuracy, NMI and ARI are skipped.")
 

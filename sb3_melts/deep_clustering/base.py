@@ -38,9 +38,9 @@ class VAEClusterer(ABC):
     :param batch_size: mini-batch size
     :param epochs: epochs run by :meth:`fit` when it is not given ``epochs``
     :param warmup_epochs: epochs trained against N(0, I) before the prior is first updated. 1 is Algorithm 1 as
-        printed (the mixture is fitted at the end of the first epoch); on digits the first epochs' latents carry no
-        cluster structure yet, the first fit then finds one cluster and the KL to it keeps the latents that way, so
-        the default trains 10 epochs as a plain VAE first
+        printed (the mixture is fitted at the end of the first epoch). A mixture fitted on the first epoch's latents,
+        which carry little cluster structure yet, can lock in a poor start (GMVAE's one-time initialisation; a DPMM
+        fit that finds one cluster), so the default trains 10 epochs as a plain VAE first
     :param recon_loss: ``"mse"`` (the paper: sum of squared errors per image) or ``"bce"`` (binary cross-entropy)
     :param channels: channels of the two conv layers
     :param hidden_dim: width of the fully connected layers
@@ -124,7 +124,7 @@ class VAEClusterer(ABC):
         """Learnable prior parameters optimised with the VAE (none by default)."""
         return []
 
-    def _build_prior(self) -> None:
+    def _build_prior(self) -> None:  # noqa: B027 - optional hook, most priors need no construction
         """Create the prior once the data shape is known (called before the first epoch)."""
 
     # ------------------------------------------------------------------ training
@@ -186,7 +186,8 @@ class VAEClusterer(ABC):
             sums["kl"] += kl.mean().item() * b
         t_vae = time.perf_counter() - t0
         self.n_epochs_ += 1
-        self._end_of_epoch(th.cat(z_buffer).cpu().numpy().astype(np.float64), th.cat(mu_buffer).cpu().numpy().astype(np.float64))
+        z_epoch = th.cat(z_buffer).cpu().numpy().astype(np.float64)
+        self._end_of_epoch(z_epoch, th.cat(mu_buffer).cpu().numpy().astype(np.float64))
         t_prior = time.perf_counter() - t0 - t_vae
         stats = {k: v / n for k, v in sums.items()}
         stats.update(epoch=self.n_epochs_, n_clusters=self.n_clusters_, time_vae=t_vae, time_prior=t_prior)
@@ -272,7 +273,9 @@ class VAEClusterer(ABC):
         self.vae_.eval()
         return self.vae_.decode(th.as_tensor(z, device=self.device)).cpu().numpy()
 
-    def sample(self, n_per_cluster: int = 8, clusters: list[int] | None = None, seed: int | None = None) -> dict[int, np.ndarray]:
+    def sample(
+        self, n_per_cluster: int = 8, clusters: list[int] | None = None, seed: int | None = None
+    ) -> dict[int, np.ndarray]:
         """
         Generate images from individual clusters: z ~ N(mean_k, diag variances_k), decoded (the paper's Fig. 10).
 

@@ -49,7 +49,9 @@ class DPMMVAE(VAEClusterer):
         self.prior_: DPMMPrior | None = None
 
     def _build_prior(self) -> None:
-        self.prior_ = DPMMPrior(self.latent_dim, kl_assignment=self.kl_assignment, dpmm_kwargs=self.dpmm_kwargs, seed=self.seed)
+        self.prior_ = DPMMPrior(
+            self.latent_dim, kl_assignment=self.kl_assignment, dpmm_kwargs=self.dpmm_kwargs, seed=self.seed
+        )
 
     def _kl(self, mu: th.Tensor, logvar: th.Tensor, z: th.Tensor) -> th.Tensor:
         assert self.prior_ is not None

@@ -127,7 +127,9 @@ class ConvVAE(nn.Module):
         eps = th.randn(mu.shape, generator=generator, device=mu.device, dtype=mu.dtype)
         return mu + (0.5 * logvar).exp() * eps
 
-    def forward(self, x: th.Tensor, generator: th.Generator | None = None) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
+    def forward(
+        self, x: th.Tensor, generator: th.Generator | None = None
+    ) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
         """
         :param x: (B, 1, H, W) images
         :param generator: source of the reparametrisation noise
