@@ -109,9 +109,9 @@ def point_mean_return(policy: Callable[[np.ndarray, Task], np.ndarray], split: s
 def point_gap_rows() -> list[tuple[str, np.ndarray]]:
     """Scripted policies on MeltsPoint-v0's test split: the oracle and task-blind candidates (best listed)."""
     blind: dict[str, Callable[[np.ndarray, Task], np.ndarray]] = {"idle (a = 0)": lambda o, t: np.zeros(2, np.float32)}
-    for radius in (0.5, 0.75, 1.0):
+    for radius in (0.5, 1.0, 1.5, 2.0):
         blind[f"go to ({radius}, 0)"] = lambda o, t, r=radius: point_oracle_action(o, Task("goal", 0, (r, 0.0)))
-    for radius in (0.75, 1.0):
+    for radius in (1.0, 1.5, 2.0):
         blind[f"go to ring r={radius}"] = lambda o, t, r=radius: point_oracle_action(o, Task("ring", 2, r))
     for speed in (0.1, 0.2, 0.4):
         blind[f"constant velocity ({speed}, 0)"] = lambda o, t, s=speed: np.array([s, 0.0], np.float32)

@@ -16,7 +16,7 @@ from melts_envs.tasks import BaseTask, Task, TaskSet, select_base_tasks
 POINT_BASE_TASKS: tuple[BaseTask, ...] = (
     BaseTask("goal", 0.5, 1.5, target_dim=2, sampling="polar", description="goal position (x, y)"),
     BaseTask("velocity", 0.3, 0.8, target_dim=2, sampling="polar", description="target velocity vector (vx, vy)"),
-    BaseTask("ring", 0.5, 1.5, target_dim=1, sampling="linspace", description="radius of a circle around the origin"),
+    BaseTask("ring", 1.5, 2.5, target_dim=1, sampling="linspace", description="radius of a circle around the origin"),
 )
 
 
@@ -33,10 +33,11 @@ class MeltsPointEnv(TaskEnvMixin, gym.Env[np.ndarray, np.ndarray]):
 
     - ``goal`` (id 0): ``-|p - g|``, target ``g`` in the annulus ``0.5 <= |g| <= 1.5``;
     - ``velocity`` (id 1): ``-|v - u|``, target velocity ``u`` with ``0.3 <= |u| <= 0.8``;
-    - ``ring`` (id 2): ``-| |p| - r |``, target radius ``r`` in ``[0.5, 1.5]``: any point on the circle is optimal.
+    - ``ring`` (id 2): ``-| |p| - r |``, target radius ``r`` in ``[1.5, 2.5]``: any point on the circle is optimal.
 
-    All three rewards start near the same value (about -0.3 to -1.5) but react differently to motion, so a few steps
-    of (s, a, r, s') identify the base task and the target. A task-blind policy does clearly worse (see ``docs/envs.md``).
+    The first steps reveal the task: near the start the ring reward is about ``-r`` (in [-2.5, -1.5]) and the goal
+    reward about ``-|g|`` (in [-1.5, -0.5]), the velocity reward responds to the action at once, and a few moves
+    locate the goal. A task-blind policy does clearly worse (see ``docs/envs.md``).
 
     :param split: ``"train"`` or ``"test"``: the split reset draws tasks from
     :param task_seed: seed of the train/test split

@@ -184,12 +184,13 @@ def test_point_task_blind_policies_do_clearly_worse_than_the_oracle():
     oracle = mean_return(point_oracle_action)
     blind = max(
         mean_return(lambda o, t: np.zeros(2, np.float32)),
-        mean_return(lambda o, t: point_oracle_action(o, Task("goal", 0, (0.75, 0.0)))),
-        mean_return(lambda o, t: point_oracle_action(o, Task("ring", 2, 1.0))),
+        mean_return(lambda o, t: point_oracle_action(o, Task("goal", 0, (1.0, 0.0)))),
+        mean_return(lambda o, t: point_oracle_action(o, Task("goal", 0, (1.5, 0.0)))),
+        mean_return(lambda o, t: point_oracle_action(o, Task("ring", 2, 1.5))),
         mean_return(lambda o, t: np.array([0.2, 0.0], np.float32)),
     )
-    assert oracle > -10.0
-    assert oracle - blind > 20.0
+    assert oracle > -12.0
+    assert oracle - blind > 25.0
 
 
 def test_point_render_rgb_array_colours_by_base_task():
@@ -223,9 +224,9 @@ def test_unknown_and_empty_base_tasks_name_the_valid_choices():
 
 def test_target_outside_range_is_rejected():
     env = gym.make("MeltsPoint-v0").unwrapped
-    assert env.make_task("ring", 1.5) == Task("ring", 2, 1.5)
-    with pytest.raises(ValueError, match=r"outside the range of base task 'ring': \[0.5, 1.5\]"):
-        env.make_task("ring", 2.0)
+    assert env.make_task("ring", 2.5) == Task("ring", 2, 2.5)
+    with pytest.raises(ValueError, match=r"outside the range of base task 'ring': \[1.5, 2.5\]"):
+        env.make_task("ring", 1.0)
     with pytest.raises(ValueError, match="norm in"):
         env.reset(options={"task": Task("goal", 0, (3.0, 0.0))})
     with pytest.raises(ValueError, match="2 value"):
