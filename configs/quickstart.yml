@@ -11,7 +11,9 @@ eval_freq: 5000
 eval_episodes: 1
 save_freq: 10000
 num_threads: 1
+log_interval: 20
 hyperparams:
+  buffer_size: 20000          # the whole run fits; keeps the checkpoints small
   learning_starts: 2000
   prior_fit_start: 6000
   prior_fit_interval: 4000

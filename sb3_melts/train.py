@@ -541,6 +541,27 @@ def read_run_config(run_dir: str) -> Experiment:
         raise ConfigError(f"--resume {run_dir!r}: {candidates[0]} was not written by this train.py ({err})") from None
 
 
+def _continued_counters(exp: Experiment, num_timesteps: int) -> Experiment:
+    """
+    For envs driven by their own step counter (``start_step`` kwarg: the sequential stream's phases), start the
+    resumed envs where the killed ones were: each of the ``n_envs`` envs took ``num_timesteps / n_envs`` steps.
+    """
+    import inspect
+
+    from gymnasium.envs.registration import load_env_creator
+
+    import melts_envs  # noqa: F401  (registers the ids)
+
+    spec = gym.spec(exp.env)
+    creator = load_env_creator(spec.entry_point) if isinstance(spec.entry_point, str) else spec.entry_point
+    if "start_step" not in inspect.signature(creator).parameters:
+        return exp
+    resumed = copy.deepcopy(exp)
+    start = int(exp.env_kwargs.get("start_step", spec.kwargs.get("start_step", 0)))
+    resumed.env_kwargs = {**exp.env_kwargs, "start_step": start + num_timesteps // exp.n_envs}
+    return resumed
+
+
 def run_experiment(
     exp: Experiment, run_dir: str | None = None, argv: list[str] | None = None, resume: bool = False
 ) -> dict[str, Any]:
@@ -560,16 +581,17 @@ def run_experiment(
     if exp.num_threads > 0:
         th.set_num_threads(exp.num_threads)
     cls = algo_class(exp.algo)
-    env = make_train_env(exp)
     extra: dict[str, Any] = {}
     if resume:
         assert run_dir is not None
         latest = ckpt.latest_checkpoint(run_dir)
         if latest is None:
             raise ConfigError(f"--resume {run_dir!r} has no complete checkpoint (checkpoints/latest); was it run with --save-freq?")
+        env = make_train_env(_continued_counters(exp, int(ckpt.read_meta(latest)["num_timesteps"])))
         model, extra = ckpt.load_checkpoint(latest, cls, env, device=exp.device)
         print(f"Resuming {run_dir} from {latest} at {model.num_timesteps} steps")
     else:
+        env = make_train_env(exp)
         if run_dir is None:
             run_dir = next_run_dir(exp.log_folder, exp.algo, exp.env)
         else:
@@ -623,13 +645,18 @@ def run_experiment(
     model.save(os.path.join(run_dir, exp.env))
     result = meta_eval.last_result
     assert result is not None
-    write_return_table(result, run_dir)
-    table = format_return_table(result, f"Zero-shot return on the {len(result.tasks)} test tasks of {exp.env} ({exp.algo}, seed {exp.seed}, {model.num_timesteps} steps)")
-    print(table)
+    title = (
+        f"Zero-shot return on the {len(result.tasks)} test tasks of {exp.env} "
+        f"({exp.algo}, seed {exp.seed}, {model.num_timesteps} steps)"
+    )
+    write_return_table(result, run_dir, title=title)
+    print(format_return_table(result, title))
     if exp.video > 0:
         from sb3_melts.common.video import record_videos
 
-        paths = record_videos(model, lambda: make_env(exp, "test", "rgb_array", context_size), result.tasks, exp.video, os.path.join(run_dir, "videos"))
+        paths = record_videos(
+            model, lambda: make_env(exp, "test", "rgb_array", context_size), result.tasks, exp.video, os.path.join(run_dir, "videos")
+        )
         print(f"Videos: {', '.join(paths)}")
     env.close()
     eval_env.close()

@@ -171,3 +171,16 @@ def test_atomic_pointer_and_pruning(tmp_path, keep):
     # a writer killed before the rename leaves only a temporary folder: latest still points at a full checkpoint
     os.makedirs(tmp_path / "checkpoints" / ".tmp_ckpt_80_1")
     assert latest_checkpoint(str(tmp_path)).endswith("ckpt_60")
+
+
+def test_resumed_sequential_stream_continues_its_phase():
+    """The 4-task stream's phase follows the env's own step counter: a resumed run must not restart at phase 0."""
+    from sb3_melts.train import _continued_counters, build_experiments, make_train_env
+
+    (exp,), _ = build_experiments(["--algo", "sac", "--env", "MeltsCheetah4Seq-v0", "--env-kwargs", "phase_steps:100", "--n-envs", "2"])
+    resumed = _continued_counters(exp, 500)
+    assert resumed.env_kwargs == {"phase_steps": 100, "start_step": 250}  # each of the 2 envs took 250 steps
+    venv = make_train_env(resumed)
+    assert [e.unwrapped.phase for e in venv.envs] == [2, 2]
+    (point,), _ = build_experiments(["--algo", "sac", "--env", "MeltsPoint-v0"])
+    assert _continued_counters(point, 500) is point  # envs without a step counter are left alone

@@ -375,9 +375,11 @@ def format_return_table(result: MetaEvalResult, title: str = "Zero-shot return o
     return "\n".join(lines) + "\n"
 
 
-def write_return_table(result: MetaEvalResult, folder: str, stem: str = "zero_shot_returns") -> tuple[str, str]:
+def write_return_table(
+    result: MetaEvalResult, folder: str, stem: str = "zero_shot_returns", title: str = "Zero-shot return on the test tasks"
+) -> tuple[str, str]:
     """
-    Write the per-task returns as ``<stem>.csv`` and the per-base-task table as ``<stem>.md``.
+    Write the per-task returns as ``<stem>.csv`` and the per-base-task table (headed ``title``) as ``<stem>.md``.
 
     :return: the two paths
     """
@@ -389,7 +391,7 @@ def write_return_table(result: MetaEvalResult, folder: str, stem: str = "zero_sh
         for i, (task, ret) in enumerate(zip(result.tasks, result.returns, strict=True)):
             writer.writerow([i, task.base_task, task.base_task_id, " ".join(f"{t:g}" for t in task.target), f"{ret:.6g}"])
     with open(md_path, "w") as file:
-        file.write(format_return_table(result))
+        file.write(format_return_table(result, title))
     return csv_path, md_path
 
 

@@ -64,11 +64,6 @@ def rng_state(model: BaseAlgorithm) -> dict[str, Any]:
             state["envs"] = [g.bit_generator.state for g in env.get_attr("np_random")]
         except (AttributeError, TypeError):
             state["envs"] = None
-        # envs whose behaviour follows their own step counter (the sequential stream's phases)
-        try:
-            state["env_total_steps"] = [int(n) for n in env.get_attr("total_steps")]
-        except AttributeError:
-            state["env_total_steps"] = None
     return state
 
 
@@ -88,9 +83,6 @@ def set_rng_state(model: BaseAlgorithm, state: dict[str, Any]) -> None:
             for i, (gen, saved) in enumerate(zip(generators, state["envs"], strict=True)):
                 gen.bit_generator.state = saved
                 env.set_attr("np_random", gen, indices=[i])
-    if env is not None and state.get("env_total_steps") is not None:
-        for i, steps in enumerate(state["env_total_steps"]):
-            env.env_method("set_wrapper_attr", "total_steps", steps, indices=[i])
     if env is not None and state.get("envs") is not None:
         # load() called env.seed(seed); that seed would be used at the next reset and undo the restore
         if hasattr(env, "_reset_seeds"):
