@@ -269,6 +269,12 @@ class MeltsCheetahSeqEnv(MeltsCheetahEnv):
             self, phase_steps=phase_steps, cycle=cycle, start_step=start_step, split=split, task_seed=task_seed, **kwargs
         )
 
+    def __getstate__(self) -> dict[str, Any]:
+        # EzPickle rebuilds from the constructor kwargs: carry the step counter over, so a copy stays in its phase
+        state = super().__getstate__()
+        state["_ezpickle_kwargs"] = {**state["_ezpickle_kwargs"], "start_step": self.total_steps}
+        return state
+
     def _make_task_set(self, selected: tuple[BaseTask, ...], n_train: int, n_test: int, task_seed: int) -> TaskSet:
         # paper: train = test = the 10 sampled variations per base task
         return TaskSet(selected, n_train, n_test, task_seed, test_is_train=True)

@@ -1,5 +1,8 @@
 """Non-stationary switching (wrapper and NS ids) and the sequential MeltsCheetah4Seq-v0 stream."""
 
+import copy
+import pickle
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -123,6 +126,15 @@ def test_sequential_cycle_start_step_and_mid_phase_reset():
     assert env.reset()[1]["base_task_id"] == 0
     env.reset(seed=123)  # reseeding does not reset the counter
     assert env.total_steps == 16
+
+
+def test_sequential_copy_keeps_the_step_counter():
+    env = _seq(phase_steps=3)
+    env.reset(seed=0)
+    for _ in range(7):
+        env.step(np.zeros(6, np.float32))
+    for clone in (pickle.loads(pickle.dumps(env)), copy.deepcopy(env)):
+        assert clone.total_steps == 7 and clone.phase == 2 and clone.phase_steps == 3
 
 
 def test_sequential_tasks_are_cheetah8_train_targets_and_train_equals_test():
