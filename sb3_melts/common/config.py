@@ -132,10 +132,40 @@ def load_yaml(path: str) -> dict[str, Any]:
 _SIMPLE = {int, float, bool, str, dict, list, tuple, type(None)}
 
 
+_NAMES: dict[str, type] = {t.__name__: t for t in _SIMPLE if t is not type(None)} | {"None": type(None)}
+
+
+def _split_top_level(text: str) -> list[str]:
+    parts, depth, current = [], 0, ""
+    for char in text:
+        depth += char == "["
+        depth -= char == "]"
+        if char == "|" and depth == 0:
+            parts.append(current.strip())
+            current = ""
+        else:
+            current += char
+    return [*parts, current.strip()]
+
+
+def _allowed_from_string(annotation: str) -> set[type] | None:
+    """Same as :func:`_allowed_types` for a postponed (``from __future__ import annotations``) annotation string."""
+    allowed: set[type] = set()
+    for part in _split_top_level(annotation):
+        head = part.split("[", 1)[0].strip()
+        if head in ("Any", "Literal"):
+            return None
+        if head in _NAMES:
+            allowed.add(_NAMES[head])
+    return allowed or None
+
+
 def _allowed_types(annotation: Any) -> set[type] | None:
     """The plain Python types an annotation admits; None when it admits something we cannot check."""
     if annotation is inspect.Parameter.empty or annotation is Any:
         return None
+    if isinstance(annotation, str):
+        return _allowed_from_string(annotation)
     origin = typing.get_origin(annotation)
     if origin in (typing.Union, types.UnionType):
         allowed: set[type] = set()
@@ -155,6 +185,19 @@ def _allowed_types(annotation: Any) -> set[type] | None:
     return None
 
 
+def _literal_choices(annotation: Any) -> tuple[Any, ...] | None:
+    """The values of a ``Literal[...]`` annotation (plain or postponed), else None."""
+    if typing.get_origin(annotation) is typing.Literal:
+        return typing.get_args(annotation)
+    if isinstance(annotation, str) and annotation.startswith("Literal[") and annotation.endswith("]"):
+        try:
+            values = ast.literal_eval("(" + annotation[len("Literal[") : -1] + ",)")
+        except (ValueError, SyntaxError):
+            return None
+        return tuple(values)
+    return None
+
+
 def check_type(name: str, value: Any, annotation: Any, source: str) -> Any:
     """
     Check (and lightly coerce: int -> float, list -> tuple) a hyperparameter against its annotation.
@@ -165,6 +208,11 @@ def check_type(name: str, value: Any, annotation: Any, source: str) -> Any:
     :param source: where the value came from, for the message
     :return: the value, coerced where the annotation asks for it
     """
+    choices = _literal_choices(annotation)
+    if choices is not None:
+        if value not in choices:
+            raise ConfigError(f"Hyperparameter {name!r} got {value!r} ({source}); valid choices: {', '.join(map(repr, choices))}")
+        return value
     allowed = _allowed_types(annotation)
     if allowed is None or not allowed:
         return value
