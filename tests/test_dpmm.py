@@ -142,6 +142,16 @@ def test_warm_start_births_a_cluster_for_a_new_group():
     np.testing.assert_allclose(model.state_dict()["prior_beta"] / (model.state_dict()["prior_nu"] - 2), 0.1)
 
 
+def test_warm_refits_track_groups_that_vanish_and_appear():
+    model = DPMM(random_state=0).fit(blobs(200, CENTERS5[:4], seed=20)[0])
+    assert model.n_components_ == 4
+    model.fit(blobs(200, CENTERS5[:3], seed=21)[0])  # the 4th group is gone: its component empties and is deleted
+    assert model.n_components_ == 3
+    np.testing.assert_allclose(np.sort(model.counts_), [200, 200, 200], atol=1.0)
+    model.fit(blobs(200, CENTERS5[:4], seed=22)[0])  # and it comes back by a birth
+    assert model.n_components_ == 4
+
+
 def test_partial_fit_follows_a_stream():
     X3, _ = blobs(150, CENTERS5[:3], seed=8)
     model = DPMM(random_state=1).partial_fit(X3)
@@ -159,6 +169,9 @@ def test_predict_proba_rows_sum_to_one_and_score_samples(fitted5):
     assert np.all(P >= 0)
     np.testing.assert_allclose(P.sum(1), 1.0)
     np.testing.assert_array_equal(model.predict(X[:50]), P.argmax(1))
+    far = np.array([[1e40, -1e40, 0.0], [1e10, 3.0, 0.0]])  # far from every component: still finite, rows sum to 1
+    assert np.all(np.isfinite(model.predict_proba(far))) and np.all(np.isfinite(model.score_samples(far)))
+    np.testing.assert_allclose(model.predict_proba(far).sum(1), 1.0)
     s = model.score_samples(X[:50])
     # the plug-in mixture density, computed independently with scipy
     from scipy.stats import multivariate_normal
