@@ -170,6 +170,9 @@ def test_replay_buffer_round_trip(tmp_path) -> None:
     other = tiny()
     other.load_replay_buffer(tmp_path / "buffer.pkl")
     assert other.replay_buffer.size() == 120
+    # the per-field arrays are views of one packed array, also after unpickling
+    assert np.shares_memory(other.replay_buffer.observations, other.replay_buffer.transitions)
+    assert (tmp_path / "buffer.pkl").stat().st_size < 2 * other.replay_buffer.nbytes()
     model.replay_buffer.seed(3)
     other.replay_buffer.seed(3)
     a, b = model.replay_buffer.sample(16), other.replay_buffer.sample(16)

@@ -132,10 +132,10 @@ class MeltsReplayBuffer(ReplayBuffer):
         self.store_task_ids = store_task_ids
 
         shape = (self.buffer_size, self.n_envs)
-        self.observations = np.zeros((*shape, self.layout.obs_dim), dtype=np.float32)
-        self.next_observations = np.zeros((*shape, self.layout.obs_dim), dtype=np.float32)
-        self.actions = np.zeros((*shape, self.action_dim), dtype=np.float32)
-        self.rewards = np.zeros(shape, dtype=np.float32)
+        # one row (s, a, r, s') per transition, so that a window or an episode is one gather; observations,
+        # actions, rewards and next_observations are views into it (same bytes as SB3's separate arrays)
+        self.transitions = np.zeros((*shape, self.layout.row_dim), dtype=np.float32)
+        self._make_views()
         self.dones = np.zeros(shape, dtype=bool)
         self.timeouts = np.zeros(shape, dtype=bool)
         # index of each transition inside its episode: start of episode = p - episode_steps[p]
@@ -146,6 +146,24 @@ class MeltsReplayBuffer(ReplayBuffer):
         self.rng = np.random.default_rng(seed)
 
     # ------------------------------------------------------------------ storage
+    def _make_views(self) -> None:
+        o, a = self.layout.obs_dim, self.action_dim
+        self.observations = self.transitions[..., :o]
+        self.actions = self.transitions[..., o : o + a]
+        self.rewards = self.transitions[..., o + a]
+        self.next_observations = self.transitions[..., o + a + 1 :]
+
+    def __getstate__(self) -> dict[str, Any]:
+        # the views would be pickled as separate copies; rebuild them from `transitions` instead
+        state = self.__dict__.copy()
+        for name in ("observations", "actions", "rewards", "next_observations"):
+            state.pop(name, None)
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._make_views()
+
     def seed(self, seed: int | None) -> None:
         """
         Re-seed the buffer's random generator.
@@ -199,15 +217,8 @@ class MeltsReplayBuffer(ReplayBuffer):
         """
         Rows ``(s, a, r, s')`` at ``rows`` (B, T) of the env columns ``env_inds`` (B,), zero where not ``valid``.
         """
-        o, a = self.layout.obs_dim, self.action_dim
-        rows = rows % self.buffer_size
-        envs = env_inds[:, None]
-        out = np.empty((*rows.shape, self.layout.row_dim), dtype=np.float32)
-        out[..., :o] = self.observations[rows, envs]
-        out[..., o : o + a] = self.actions[rows, envs]
-        out[..., o + a] = self.rewards[rows, envs]
-        out[..., o + a + 1 :] = self.next_observations[rows, envs]
-        out *= valid[..., None]
+        out = self.transitions[rows % self.buffer_size, env_inds[:, None]]
+        np.multiply(out, valid[..., None], out=out)
         return out
 
     def window_indices(self, batch_inds: np.ndarray, env_inds: np.ndarray, n_rows: int) -> tuple[np.ndarray, np.ndarray]:
@@ -263,16 +274,18 @@ class MeltsReplayBuffer(ReplayBuffer):
         dones = self.dones[batch_inds, env_inds] & ~self.timeouts[batch_inds, env_inds]
         rewards = self._normalize_reward(self.rewards[batch_inds, env_inds].reshape(-1, 1), env)
         task_ids = self.task_ids[batch_inds, env_inds] if self.store_task_ids else np.full(len(batch_inds), -1)
+        o, a = self.layout.obs_dim, self.action_dim
+        current = self.to_torch(contexts[:, -1], copy=True)  # row p = (s_p, a_p, r_p, s'_p), always valid
         return MeltsReplayBufferSamples(
-            observations=self.to_torch(self.observations[batch_inds, env_inds]),
-            actions=self.to_torch(self.actions[batch_inds, env_inds]),
-            next_observations=self.to_torch(self.next_observations[batch_inds, env_inds]),
-            dones=self.to_torch(dones.astype(np.float32).reshape(-1, 1)),
-            rewards=self.to_torch(np.asarray(rewards, dtype=np.float32)),
+            observations=current[:, :o],
+            actions=current[:, o : o + a],
+            next_observations=current[:, o + a + 1 :],
+            dones=self.to_torch(dones.astype(np.float32).reshape(-1, 1), copy=False),
+            rewards=self.to_torch(np.asarray(rewards, dtype=np.float32), copy=False),
             discounts=None,
-            contexts=self.to_torch(contexts),
-            context_masks=self.to_torch(valid.astype(np.float32)),
-            task_ids=self.to_torch(task_ids.astype(np.int64)),
+            contexts=self.to_torch(contexts, copy=False),
+            context_masks=self.to_torch(valid.astype(np.float32), copy=False),
+            task_ids=self.to_torch(task_ids.astype(np.int64), copy=False),
         )
 
     # ------------------------------------------------------------------ task-inference batches
@@ -379,16 +392,18 @@ class MeltsReplayBuffer(ReplayBuffer):
             length = self.max_episode_length if max_episode_steps is None else min(max_episode_steps, self.max_episode_length)
             targets, target_mask = self._episode_rows(batch_inds, env_inds, max(length, 1))
         task_ids = self.task_ids[batch_inds, env_inds] if self.store_task_ids else np.full(len(batch_inds), -1)
-        to = self.to_torch
+        # fresh arrays: share their memory with the tensors (on CPU) instead of copying them again
+        rows17_t = self.to_torch(rows17, copy=False)
+        targets_t = rows17_t if reconstruction == "window" else self.to_torch(targets, copy=False)
         return TaskInferenceSamples(
-            contexts=to(rows17[:, :-1]),
-            context_masks=to(valid17[:, :-1].astype(np.float32)),
-            observations=to(targets[..., :o]),
-            actions=to(targets[..., o : o + a]),
-            next_observations=to(targets[..., o + a + 1 :]),
-            rewards=to(targets[..., o + a]),
-            target_masks=to(target_mask.astype(np.float32)),
-            task_ids=to(task_ids.astype(np.int64)),
+            contexts=rows17_t[:, :-1],
+            context_masks=self.to_torch(valid17[:, :-1].astype(np.float32), copy=False),
+            observations=targets_t[..., :o],
+            actions=targets_t[..., o : o + a],
+            next_observations=targets_t[..., o + a + 1 :],
+            rewards=targets_t[..., o + a],
+            target_masks=self.to_torch(target_mask.astype(np.float32), copy=False),
+            task_ids=self.to_torch(task_ids.astype(np.int64), copy=False),
         )
 
     def episode_indices(self, batch_inds: np.ndarray, env_inds: np.ndarray, length: int) -> tuple[np.ndarray, np.ndarray]:
@@ -420,10 +435,7 @@ class MeltsReplayBuffer(ReplayBuffer):
     def nbytes(self) -> int:
         """Bytes held by the stored arrays."""
         arrays = (
-            self.observations,
-            self.next_observations,
-            self.actions,
-            self.rewards,
+            self.transitions,
             self.dones,
             self.timeouts,
             self.episode_steps,
