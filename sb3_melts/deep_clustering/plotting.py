@@ -131,7 +131,7 @@ def plot_cluster_samples(
         label = f"k={cluster}" if weights is None else f"k={cluster}\n{100 * weights[cluster]:.1f}%"
         axes[row, 0].set_ylabel(label, rotation=0, ha="right", va="center", fontsize=7)
     fig.suptitle(title)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0.0, 0.0, 1.0, 1.0 - 0.4 / fig.get_figheight()))
     path = Path(path)
     fig.savefig(path, dpi=100)
     plt.close(fig)
