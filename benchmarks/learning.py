@@ -132,19 +132,32 @@ def verdict(means: dict[str, tuple[float, float]]) -> str:
 
     parts = [
         f"MELTS-DPMM {'>=' if d >= g else '<'} MELTS-Gauss ({d:.2f} vs {g:.2f}"
-        + (", intervals overlap" if not (separated("melts_dpmm", "melts_gauss") or separated("melts_gauss", "melts_dpmm")) else "")
+        + (
+            ", intervals overlap"
+            if not (separated("melts_dpmm", "melts_gauss") or separated("melts_gauss", "melts_dpmm"))
+            else ""
+        )
         + ")",
         f"MELTS-Gauss {'>' if g > s else '<='} SAC without context ({g:.2f} vs {s:.2f}"
         + (", intervals overlap" if not (separated("melts_gauss", "sac") or separated("sac", "melts_gauss")) else "")
         + ")",
     ]
     holds = d >= g > s
-    return ("The expected ordering MELTS-DPMM >= MELTS-Gauss > SAC **holds** in the means: " if holds else
-            "The expected ordering MELTS-DPMM >= MELTS-Gauss > SAC **does not come out**: ") + "; ".join(parts) + "."
+    return (
+        (
+            "The expected ordering MELTS-DPMM >= MELTS-Gauss > SAC **holds** in the means: "
+            if holds
+            else "The expected ordering MELTS-DPMM >= MELTS-Gauss > SAC **does not come out**: "
+        )
+        + "; ".join(parts)
+        + "."
+    )
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("::")[0].strip(), formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__.split("::")[0].strip(), formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--envs", nargs="+", default=list(ENVS), choices=list(ENVS))
     parser.add_argument("--algos", nargs="+", default=list(ALGOS), choices=list(ALGOS))
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])

@@ -163,7 +163,12 @@ def plot_learning_curves(runs: list[Run], out: str) -> list[str]:
         specs = [
             ("return_mean", "zero-shot test return", f"{env}: zero-shot return (mean, 95% CI over seeds)", "learning_curves"),
             ("dpmm_k", "number of DPMM clusters K", f"{env}: DPMM clusters over training", "n_components"),
-            ("ns_steps_to_recover_mean", "steps to recover after a switch", f"{env}: adaptation after task switches", "ns_recovery"),
+            (
+                "ns_steps_to_recover_mean",
+                "steps to recover after a switch",
+                f"{env}: adaptation after task switches",
+                "ns_recovery",
+            ),
         ]
         for column, ylabel, title, stem in specs:
             path = _curve_figure(env, by_algo, column, ylabel, title, os.path.join(out, f"{stem}_{env}.png"))
@@ -213,9 +218,7 @@ def plot_base_task_returns(runs: list[Run], out: str) -> list[str]:
     for env, by_algo in _groups(runs).items():
         base_tasks = sorted(
             {c.split("/", 1)[1] for r in runs if r.env == env for c in r.columns if c.startswith("return/")},
-            key=lambda name: next(
-                (list(r.columns).index(f"return/{name}") for r in runs if f"return/{name}" in r.columns), 0
-            ),
+            key=lambda name: next((list(r.columns).index(f"return/{name}") for r in runs if f"return/{name}" in r.columns), 0),
         )
         if not base_tasks:
             continue

@@ -229,7 +229,9 @@ def resolve_hyperparams(algo: str, preset: str, hyperparams: dict[str, Any]) -> 
     if algo in ("melts_dpmm", "melts_gauss") and "prior" in merged:
         wanted = "dpmm" if algo == "melts_dpmm" else "gauss"
         if merged["prior"] != wanted:
-            raise ConfigError(f"--algo {algo} sets prior={wanted!r}; the hyperparameter prior={merged['prior']!r} contradicts it")
+            raise ConfigError(
+                f"--algo {algo} sets prior={wanted!r}; the hyperparameter prior={merged['prior']!r} contradicts it"
+            )
     cls = algo_class(algo)
     params = constructor_parameters(cls)
     ignored: dict[str, Any] = {}
@@ -269,6 +271,46 @@ def resolve_hyperparams(algo: str, preset: str, hyperparams: dict[str, Any]) -> 
     return out, ignored
 
 
+def _read_config(path: str | None) -> dict[str, Any]:
+    """The experiment YAML with every top-level key and type checked."""
+    conf: dict[str, Any] = load_yaml(path) if path else {}
+    for key in conf:
+        if key not in CONFIG_KEYS:
+            raise ConfigError(suggest(key, CONFIG_KEYS, f"key in config file {path!r}"))
+        if conf[key] is not None and not isinstance(conf[key], CONFIG_KEYS[key]):
+            if not (CONFIG_KEYS[key] is int and isinstance(conf[key], float) and float(conf[key]).is_integer()):
+                raise ConfigError(f"Config key {key!r} in {path!r} must be {CONFIG_KEYS[key].__name__}, got {conf[key]!r}")
+            conf[key] = int(conf[key])
+    return conf
+
+
+def _check_ints(ints: dict[str, int]) -> None:
+    for name, minimum in (("eval_episodes", 1), ("few_shot", 0), ("n_envs", 1), ("video", 0), ("latent_points", 0)):
+        if ints[name] < minimum:
+            raise ConfigError(f"--{name.replace('_', '-')} must be >= {minimum}, got {ints[name]}")
+    if ints["save_freq"] == 0:
+        raise ConfigError("--save-freq must be a positive number of env steps, or -1 for no checkpoints")
+
+
+def _check_progress() -> None:
+    try:
+        import rich  # noqa: F401
+        import tqdm  # noqa: F401
+    except ImportError:
+        raise ConfigError("--progress needs tqdm and rich: pip install 'sb3-melts[extra]'") from None
+
+
+def _seeds(args: argparse.Namespace, conf: dict[str, Any]) -> list[int]:
+    seeds = args.seeds if args.seeds is not None else conf.get("seeds")
+    if seeds is None:
+        return [args.seed if args.seed is not None else int(conf.get("seed") or 0)]
+    if args.seed is not None:
+        raise ConfigError("Give either --seed or --seeds, not both")
+    if len(set(seeds)) != len(seeds):
+        raise ConfigError(f"--seeds has duplicates: {seeds}")
+    return list(seeds)
+
+
 def build_experiments(argv: list[str] | None = None) -> tuple[list[Experiment], argparse.Namespace]:
     """
     Parse and check the command line and the config file; nothing is trained or written.
@@ -281,16 +323,7 @@ def build_experiments(argv: list[str] | None = None) -> tuple[list[Experiment], 
     args = parser.parse_args(argv)
     if args.resume is not None:
         return [], args
-    conf: dict[str, Any] = load_yaml(args.conf) if args.conf else {}
-    for key in conf:
-        if key not in CONFIG_KEYS:
-            raise ConfigError(suggest(key, CONFIG_KEYS, f"key in config file {args.conf!r}"))
-        if conf[key] is not None and not isinstance(conf[key], CONFIG_KEYS[key]):
-            if not (CONFIG_KEYS[key] is int and isinstance(conf[key], float) and float(conf[key]).is_integer()):
-                raise ConfigError(
-                    f"Config key {key!r} in {args.conf!r} must be {CONFIG_KEYS[key].__name__}, got {conf[key]!r}"
-                )
-            conf[key] = int(conf[key])
+    conf = _read_config(args.conf)
 
     def pick(name: str, default: Any) -> Any:
         value = getattr(args, name, None)
@@ -337,24 +370,10 @@ def build_experiments(argv: list[str] | None = None) -> tuple[list[Experiment], 
         "num_threads": pick("num_threads", -1),
         "verbose": pick("verbose", 1),
     }
-    for name, minimum in (("eval_episodes", 1), ("few_shot", 0), ("n_envs", 1), ("video", 0), ("latent_points", 0)):
-        if ints[name] < minimum:
-            raise ConfigError(f"--{name.replace('_', '-')} must be >= {minimum}, got {ints[name]}")
-    if ints["save_freq"] == 0:
-        raise ConfigError("--save-freq must be a positive number of env steps, or -1 for no checkpoints")
+    _check_ints(ints)
     if args.progress:
-        try:
-            import rich  # noqa: F401
-            import tqdm  # noqa: F401
-        except ImportError:
-            raise ConfigError("--progress needs tqdm and rich: pip install 'sb3-melts[extra]'") from None
-    seeds = args.seeds if args.seeds is not None else conf.get("seeds")
-    if seeds is None:
-        seeds = [pick("seed", 0)]
-    elif args.seed is not None:
-        raise ConfigError("Give either --seed or --seeds, not both")
-    if len(set(seeds)) != len(seeds):
-        raise ConfigError(f"--seeds has duplicates: {seeds}")
+        _check_progress()
+    seeds = _seeds(args, conf)
     if args.ray_address:
         args.ray = True
     if ints["video"] > 0:
@@ -440,7 +459,9 @@ def melts_context_size(exp: Experiment) -> int | None:
     return int(constructor_parameters(algo_class(exp.algo))["context_size"].default)
 
 
-def make_env(exp: Experiment, split: str = "train", render_mode: str | None = None, context_size: int | None = None) -> gym.Env:
+def make_env(
+    exp: Experiment, split: str = "train", render_mode: str | None = None, context_size: int | None = None
+) -> gym.Env:
     """
     One env of the experiment, wrapped as the algorithm needs it: the oracle's task features for ``sac_oracle``,
     the context window (``ContextObservation``) for SACMelts when ``context_size`` is given.
@@ -526,7 +547,9 @@ def read_run_config(run_dir: str) -> Experiment:
     if not os.path.isdir(run_dir):
         raise ConfigError(f"--resume {run_dir!r}: no such directory")
     candidates = [
-        os.path.join(run_dir, d, "config.yml") for d in os.listdir(run_dir) if os.path.isfile(os.path.join(run_dir, d, "config.yml"))
+        os.path.join(run_dir, d, "config.yml")
+        for d in os.listdir(run_dir)
+        if os.path.isfile(os.path.join(run_dir, d, "config.yml"))
     ]
     if not candidates:
         raise ConfigError(
@@ -586,7 +609,9 @@ def run_experiment(
         assert run_dir is not None
         latest = ckpt.latest_checkpoint(run_dir)
         if latest is None:
-            raise ConfigError(f"--resume {run_dir!r} has no complete checkpoint (checkpoints/latest); was it run with --save-freq?")
+            raise ConfigError(
+                f"--resume {run_dir!r} has no complete checkpoint (checkpoints/latest); was it run with --save-freq?"
+            )
         env = make_train_env(_continued_counters(exp, int(ckpt.read_meta(latest)["num_timesteps"])))
         model, extra = ckpt.load_checkpoint(latest, cls, env, device=exp.device)
         print(f"Resuming {run_dir} from {latest} at {model.num_timesteps} steps")
@@ -655,7 +680,11 @@ def run_experiment(
         from sb3_melts.common.video import record_videos
 
         paths = record_videos(
-            model, lambda: make_env(exp, "test", "rgb_array", context_size), result.tasks, exp.video, os.path.join(run_dir, "videos")
+            model,
+            lambda: make_env(exp, "test", "rgb_array", context_size),
+            result.tasks,
+            exp.video,
+            os.path.join(run_dir, "videos"),
         )
         print(f"Videos: {', '.join(paths)}")
     env.close()
@@ -691,7 +720,9 @@ def _run_ray(experiments: list[Experiment], address: str | None, argv: list[str]
         exp = Experiment(**data)
         exp.log_folder = os.path.dirname(os.path.dirname(config["trial"]["run_dir"]))
         summary = run_experiment(exp, run_dir=config["trial"]["run_dir"], argv=argv)
-        tune.report({"zero_shot_return": summary["zero_shot_return"], "timesteps": summary["timesteps"], "run_dir": summary["run_dir"]})
+        tune.report(
+            {"zero_shot_return": summary["zero_shot_return"], "timesteps": summary["timesteps"], "run_dir": summary["run_dir"]}
+        )
 
     if not ray.is_initialized():
         ray.init(address=address, include_dashboard=False, log_to_driver=True, ignore_reinit_error=True)
@@ -722,7 +753,9 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
             for name in ("algo", "env"):
                 given = getattr(args, name)
                 if given is not None and given != getattr(exp, name):
-                    raise ConfigError(f"--resume {args.resume!r} was trained with {name} {getattr(exp, name)!r}, not {given!r}")
+                    raise ConfigError(
+                        f"--resume {args.resume!r} was trained with {name} {getattr(exp, name)!r}, not {given!r}"
+                    )
             from sb3_melts.common.checkpoint import latest_checkpoint, read_meta
 
             latest = latest_checkpoint(args.resume)

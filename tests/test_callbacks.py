@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import math
+import os
 
 import gymnasium as gym
 import melts_envs  # noqa: F401
@@ -186,7 +187,7 @@ def test_callback_during_learn_writes_csv_and_best_model(tmp_path):
     assert len(task_rows) == 3 * 30
     assert (tmp_path / "best_model.zip").exists()
     assert callback.best_mean_return == pytest.approx(max(float(r["return_mean"]) for r in rows), rel=1e-5)
-    csv_path, md_path = write_return_table(callback.last_result, str(tmp_path))
+    csv_path, _ = write_return_table(callback.last_result, str(tmp_path))
     with open(csv_path) as file:
         assert len(list(csv.DictReader(file))) == 30
 
@@ -202,3 +203,21 @@ def test_oracle_wrapper_features_follow_switches():
         np.testing.assert_allclose(obs[7 : 7 + len(info["task"].target)], info["task"].target, rtol=1e-6)
     with pytest.raises(TypeError, match="task-suite"):
         TaskInObservation(gym.make("Pendulum-v1"))
+
+
+def test_video_captions_show_the_current_base_task(tmp_path):
+    import imageio.v3 as iio
+
+    from sb3_melts.common.video import _pick_tasks, caption_frame, record_videos
+
+    frame = caption_frame(np.zeros((64, 64, 3), np.uint8), "goal [1.00, 0.50] | step 3")
+    assert frame.shape[0] % 16 == 0 and frame.shape[1] % 16 == 0 and frame.shape[1] >= 256
+    assert frame[:32].max() > 200 and frame[40:].max() == 0  # light text in the caption band only
+    env_fn = lambda: gym.make("MeltsPointNS-v0", split="test", switch_every=20, render_mode="rgb_array")  # noqa: E731
+    tasks = env_fn().unwrapped.tasks("test")
+    assert [t.base_task for t in _pick_tasks(tasks, 4)] == ["goal", "velocity", "ring", "goal"]
+    paths = record_videos(LinearPolicy(4), env_fn, tasks, 2, str(tmp_path))
+    assert [os.path.basename(p) for p in paths] == ["0_goal.mp4", "1_velocity.mp4"]
+    frames = iio.imread(paths[0])
+    assert frames.shape[0] == 51  # the reset frame and 50 steps
+    assert frames[:, :32].mean() < frames[:, 40:].mean()  # a dark caption band over the white arena

@@ -28,14 +28,22 @@ def fake_run(root: str, algo: str, seed: int, offset: float, with_dpmm: bool) ->
         for step in (1000, 2000, 4000, 8000):
             ret = -60 + offset + 5 * np.log2(step / 1000) + rng.normal()
             k = 1 + step // 3000 if with_dpmm else np.nan
-            writer.writerow([step, ret, ret - 5, ret, ret + 5, k, 0.2 * k if with_dpmm else np.nan, 0.1 * k if with_dpmm else np.nan])
+            writer.writerow(
+                [step, ret, ret - 5, ret, ret + 5, k, 0.2 * k if with_dpmm else np.nan, 0.1 * k if with_dpmm else np.nan]
+            )
     if seed > 0:  # latents of one seed per algorithm are enough for the t-SNE files
         return run
     os.makedirs(os.path.join(run, "latents"))
     ids = np.repeat(np.arange(3), 40)
     latents = rng.normal(size=(120, 4)) + 3 * np.eye(4)[ids]
     clusters = ids if with_dpmm else np.full(120, -1)
-    np.savez(os.path.join(run, "latents", "latents_8000.npz"), latents=latents, base_task_ids=ids, clusters=clusters, base_tasks=np.array(BASE_TASKS))
+    np.savez(
+        os.path.join(run, "latents", "latents_8000.npz"),
+        latents=latents,
+        base_task_ids=ids,
+        clusters=clusters,
+        base_tasks=np.array(BASE_TASKS),
+    )
     return run
 
 
@@ -46,7 +54,7 @@ def test_mean_interval_is_student_t():
     np.testing.assert_allclose(mean, values.mean(axis=0))
     np.testing.assert_allclose(high - mean, half)
     np.testing.assert_allclose(mean - low, half)
-    single_mean, single_low, single_high = mean_interval(np.array([[3.0, 5.0]]))
+    single_mean, single_low, _ = mean_interval(np.array([[3.0, 5.0]]))
     np.testing.assert_allclose(single_low, single_mean)  # one seed: no interval, not NaN
 
 

@@ -52,7 +52,12 @@ SAC_TINY = ["learning_starts:100", "policy_kwargs:dict(net_arch=[16])"]
 def run_train(args: list[str], cwd: str, timeout: float = 240) -> subprocess.CompletedProcess:
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MUJOCO_GL": "egl"}
     return subprocess.run(
-        [sys.executable, os.path.join(ROOT, "train.py"), *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout
+        [sys.executable, os.path.join(ROOT, "train.py"), *args],
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
     )
 
 
@@ -145,7 +150,11 @@ def test_plot_cli_on_the_runs(runs, tmp_path, capsys):
 
     written = plot_main([os.path.dirname(os.path.dirname(runs["sac"])), "-o", str(tmp_path)])
     names = {os.path.basename(p) for p in written}
-    assert {"learning_curves_MeltsPoint-v0.png", "base_task_returns_MeltsPoint-v0.png", "n_components_MeltsPoint-v0.png"} <= names
+    assert {
+        "learning_curves_MeltsPoint-v0.png",
+        "base_task_returns_MeltsPoint-v0.png",
+        "n_components_MeltsPoint-v0.png",
+    } <= names
     assert {"latent_tsne_melts_dpmm_MeltsPoint-v0_1.png", "latent_tsne_melts_gauss_MeltsPoint-v0_1.png"} <= names
     for path in written:
         assert os.path.getsize(path) > 5000

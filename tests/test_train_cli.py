@@ -30,7 +30,7 @@ def test_values_are_parsed_safely():
     assert parse_value("dpmm") == "dpmm"  # a bare word is a string
     assert parse_value("-2") == -2
     for code in ("__import__('os').system('true')", "open('x')", "(lambda: 1)()", "1 + 2", "dict(**x)"):
-        with pytest.raises(ConfigError, match="only Python literals|Cannot parse|unpacking"):
+        with pytest.raises(ConfigError, match=r"only Python literals|Cannot parse|unpacking"):
             parse_value(code)
     with pytest.raises(ConfigError, match="key:value"):
         parse_key_values(["learning_rate=0.1"], "-params")

@@ -43,5 +43,13 @@ def test_ray_tiny_local_run(tmp_path):
     for n in (1, 2):  # the same layout as sequential runs, so the plot tool aggregates them
         run = tmp_path / "sac" / f"MeltsPoint-v0_{n}"
         assert (run / "MeltsPoint-v0.zip").exists() and (run / "eval.csv").exists()
-    seeds = sorted(int((tmp_path / "sac" / f"MeltsPoint-v0_{n}" / "MeltsPoint-v0" / "config.yml").read_text().split("seed: ")[1].split()[0]) for n in (1, 2))
+    seeds = sorted(
+        int(
+            (tmp_path / "sac" / f"MeltsPoint-v0_{n}" / "MeltsPoint-v0" / "config.yml")
+            .read_text()
+            .split("seed: ")[1]
+            .split()[0]
+        )
+        for n in (1, 2)
+    )
     assert seeds == [0, 1]

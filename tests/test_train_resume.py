@@ -161,7 +161,7 @@ def test_checkpoint_round_trip_restores_rng_optimizers_and_prior(tmp_path):
 @pytest.mark.parametrize("keep", [1, 2])
 def test_atomic_pointer_and_pruning(tmp_path, keep):
     model = SAC("MlpPolicy", gym.make("MeltsPoint-v0"), learning_starts=10, policy_kwargs={"net_arch": [8]}, seed=0)
-    for steps in (20, 40, 60):
+    for _ in range(3):
         model.learn(20, reset_num_timesteps=False)
         save_checkpoint(model, str(tmp_path), keep=keep)
     kept = sorted(d for d in os.listdir(tmp_path / "checkpoints") if d.startswith("ckpt_"))
@@ -177,7 +177,9 @@ def test_resumed_sequential_stream_continues_its_phase():
     """The 4-task stream's phase follows the env's own step counter: a resumed run must not restart at phase 0."""
     from sb3_melts.train import _continued_counters, build_experiments, make_train_env
 
-    (exp,), _ = build_experiments(["--algo", "sac", "--env", "MeltsCheetah4Seq-v0", "--env-kwargs", "phase_steps:100", "--n-envs", "2"])
+    (exp,), _ = build_experiments(
+        ["--algo", "sac", "--env", "MeltsCheetah4Seq-v0", "--env-kwargs", "phase_steps:100", "--n-envs", "2"]
+    )
     resumed = _continued_counters(exp, 500)
     assert resumed.env_kwargs == {"phase_steps": 100, "start_step": 250}  # each of the 2 envs took 250 steps
     venv = make_train_env(resumed)

@@ -11,6 +11,7 @@ during ``learn()`` and writes tensorboard scalars, ``eval.csv``, ``eval_tasks.cs
 from __future__ import annotations
 
 import csv
+import itertools
 import math
 import os
 import time
@@ -32,7 +33,9 @@ def _clustering_scores(labels_true: np.ndarray, labels_pred: np.ndarray) -> tupl
     except (ImportError, AttributeError):
         from sklearn.metrics import adjusted_rand_score, normalized_mutual_info_score
 
-        return float(adjusted_rand_score(labels_true, labels_pred)), float(normalized_mutual_info_score(labels_true, labels_pred))
+        return float(adjusted_rand_score(labels_true, labels_pred)), float(
+            normalized_mutual_info_score(labels_true, labels_pred)
+        )
 
 
 def steps_to_recover(rewards: np.ndarray, window: int = 10, fraction: float = 0.9) -> float:
@@ -308,7 +311,7 @@ def evaluate_tasks(
             episode_returns.append(result.episode_return)
             # only the segments that start at a switch (the first one starts at the reset)
             bounds = [*result.switch_steps, result.length]
-            for start, stop in zip(bounds[:-1], bounds[1:], strict=True):
+            for start, stop in itertools.pairwise(bounds):
                 switch_returns.append(float(result.rewards[start:stop].sum()))
                 switch_recovery.append(steps_to_recover(result.rewards[start:stop], recovery_window, recovery_fraction))
             if wants_latents and result.observations is not None and result.length > latent_skip:
@@ -323,7 +326,13 @@ def evaluate_tasks(
                 )
                 start = False
             result, _ = run_episode(
-                model, env, task, seed=seed + 500_000 + 1000 * few_shot + i, deterministic=True, state=state, episode_start=start
+                model,
+                env,
+                task,
+                seed=seed + 500_000 + 1000 * few_shot + i,
+                deterministic=True,
+                state=state,
+                episode_start=start,
             )
             few[i] = result.episode_return
     latents = latent_ids = clusters = None
@@ -634,7 +643,9 @@ class MetaEvalCallback(BaseCallback):
         with open(path, "a", newline="") as file:
             writer = csv.writer(file)
             if new:
-                writer.writerow(["timesteps", "task_index", "base_task", "base_task_id", "target", "return", "few_shot_return"])
+                writer.writerow(
+                    ["timesteps", "task_index", "base_task", "base_task_id", "target", "return", "few_shot_return"]
+                )
             for i, task in enumerate(result.tasks):
                 few = math.nan if result.few_shot_returns is None else result.few_shot_returns[i]
                 target = " ".join(f"{t:g}" for t in task.target)

@@ -166,9 +166,7 @@ def save_checkpoint(
         os.fsync(file.fileno())
     os.replace(pointer, os.path.join(root, LATEST))
     # prune: oldest complete checkpoints beyond `keep`, and temporary folders of killed writers
-    complete = sorted(
-        (d for d in os.listdir(root) if d.startswith("ckpt_") and d != name), key=lambda d: int(d.split("_")[1])
-    )
+    complete = sorted((d for d in os.listdir(root) if d.startswith("ckpt_") and d != name), key=lambda d: int(d.split("_")[1]))
     for old in complete[: max(len(complete) - (keep - 1), 0)]:
         shutil.rmtree(os.path.join(root, old), ignore_errors=True)
     for stale in (d for d in os.listdir(root) if d.startswith(".tmp_")):

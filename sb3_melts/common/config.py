@@ -211,7 +211,9 @@ def check_type(name: str, value: Any, annotation: Any, source: str) -> Any:
     choices = _literal_choices(annotation)
     if choices is not None:
         if value not in choices:
-            raise ConfigError(f"Hyperparameter {name!r} got {value!r} ({source}); valid choices: {', '.join(map(repr, choices))}")
+            raise ConfigError(
+                f"Hyperparameter {name!r} got {value!r} ({source}); valid choices: {', '.join(map(repr, choices))}"
+            )
         return value
     allowed = _allowed_types(annotation)
     if allowed is None or not allowed:
