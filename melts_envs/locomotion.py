@@ -146,7 +146,8 @@ class MeltsWalkerVelEnv(_TargetVelocityMixin, Walker2dEnv):
 
     Observation (17, float32): ``qpos[1:]`` (8) and ``clip(qvel, -10, 10)`` (9), as in the reference and in
     gymnasium Walker2d-v5. Action: 6 torques in ``[-1, 1]``. Model: gymnasium's ``walker2d_v5.xml`` (both feet
-    with friction 0.9; the reference's older ``walker2d.xml`` gave the left foot 1.9), frame_skip 4 (dt = 0.008 s),
+    with friction 1.9; the older ``walker2d.xml`` the reference loads gives the right foot 0.9 and the left 1.9;
+    pass ``xml_file="walker2d.xml"`` for that model), frame_skip 4 (dt = 0.008 s),
     reset noise ``U(+-0.005)``. The paper mentions "2-dimensional velocities", which no reference code implements
     (the walker is planar); the target is the forward velocity.
     """
