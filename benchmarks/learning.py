@@ -22,6 +22,7 @@ import datetime
 import math
 import os
 import platform
+import shutil
 import subprocess
 import sys
 import time
@@ -47,7 +48,6 @@ LABELS = {
 
 def run_one(env_key: str, algo: str, seed: int, steps: int | None, log_folder: str) -> dict:
     env_id, conf = ENVS[env_key]
-    run_dir = os.path.join(log_folder, env_key, algo, f"{env_id}_{seed + 1}")
     cmd = [
         sys.executable,
         os.path.join(ROOT, "train.py"),
@@ -56,12 +56,27 @@ def run_one(env_key: str, algo: str, seed: int, steps: int | None, log_folder: s
     ]
     if steps is not None:
         cmd += ["-n", str(steps)]
+    done_dir = os.path.join(log_folder, env_key, f"seed{seed}", algo, f"{env_id}_1")
+    if os.path.exists(os.path.join(done_dir, "zero_shot_returns.csv")):
+        # finished by an earlier invocation with the same budget: reuse it (delete the folder to rerun)
+        with open(os.path.join(done_dir, "eval.csv"), newline="") as file:
+            rows = list(csv.DictReader(file))
+        wall = float(rows[-1]["time_s"])  # training + evaluation time, without the process start
+        if os.path.exists(os.path.join(done_dir, "wall_s.txt")):
+            with open(os.path.join(done_dir, "wall_s.txt")) as file:
+                wall = float(file.read())
+        if steps is None or int(float(rows[-1]["timesteps"])) == steps:
+            print(f"  {env_key:6s} {algo:12s} seed {seed}: reused ({float(rows[-1]['return_mean']):.2f})", flush=True)
+            return {"env": env_key, "algo": algo, "seed": seed, "wall_s": wall, "run_dir": done_dir, "rows": rows}
+    shutil.rmtree(os.path.join(log_folder, env_key, f"seed{seed}", algo), ignore_errors=True)
     start = time.time()
     proc = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
     wall = time.time() - start
     if proc.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed:\n{proc.stderr[-3000:]}")
-    run_dir = os.path.join(log_folder, env_key, f"seed{seed}", algo, f"{env_id}_1")
+    run_dir = done_dir
+    with open(os.path.join(run_dir, "wall_s.txt"), "w") as file:
+        file.write(f"{wall:.1f}\n")
     with open(os.path.join(run_dir, "eval.csv"), newline="") as file:
         rows = list(csv.DictReader(file))
     last = rows[-1]
@@ -163,6 +178,9 @@ def main() -> None:
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     parser.add_argument("--steps", nargs="*", default=[], metavar="ENV=N", help="override the configs' budgets")
     parser.add_argument("--jobs", type=int, default=2, help="runs in parallel (each uses one torch thread)")
+    parser.add_argument(
+        "--oracle-envs", nargs="*", default=None, choices=list(ENVS), help="envs to run sac_oracle on (default: all)"
+    )
     parser.add_argument("--log-folder", default=os.path.join(ROOT, "logs", "bench_learning"))
     parser.add_argument("--out", default=os.path.join(ROOT, "benchmarks", "results"))
     args = parser.parse_args()
@@ -176,7 +194,10 @@ def main() -> None:
         parser.error("give at least 2 seeds (the interval needs them); the issue asks for 3")
 
     started = time.time()
-    jobs = [(e, a, s) for e in args.envs for s in args.seeds for a in args.algos]
+    oracle_envs = args.envs if args.oracle_envs is None else args.oracle_envs
+    jobs = [
+        (e, a, s) for e in args.envs for s in args.seeds for a in args.algos if a != "sac_oracle" or e in oracle_envs
+    ]
     print(f"{len(jobs)} runs, {args.jobs} at a time; logs under {args.log_folder}", flush=True)
     with ThreadPoolExecutor(max_workers=args.jobs) as pool:
         results = list(pool.map(lambda job: run_one(*job, steps.get(job[0]), args.log_folder), jobs))
@@ -214,7 +235,7 @@ def main() -> None:
     ]
     verdicts = []
     for env_key in args.envs:
-        table, means = summarise(results, env_key, args.algos)
+        table, means = summarise(results, env_key, [a for a in args.algos if a != "sac_oracle" or env_key in oracle_envs])
         lines += [*table, ""]
         text = f"**{ENVS[env_key][0]}**: {verdict(means)}"
         verdicts.append(text)
