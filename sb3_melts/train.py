@@ -748,8 +748,12 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
         experiments, args = build_experiments(argv)
         if args.resume is not None:
             exp = read_run_config(args.resume)
-            if args.n_timesteps is not None:
-                exp.n_timesteps = args.n_timesteps
+            # what may change between the legs of a run; everything else comes from its config.yml
+            for name in ("n_timesteps", "eval_freq", "save_freq", "device", "num_threads", "verbose", "video", "log_interval"):
+                if getattr(args, name) is not None:
+                    setattr(exp, name, getattr(args, name))
+            exp.progress = args.progress
+            _check_device(exp.device)
             for name in ("algo", "env"):
                 given = getattr(args, name)
                 if given is not None and given != getattr(exp, name):
