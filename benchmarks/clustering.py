@@ -122,7 +122,7 @@ def main(argv: list[str] | None = None) -> int:
         plot_dynamic_classes(
             curves,
             out / "dynamic_classes.png",
-            title=f"digits, classes 3 -> 5 -> 7 -> 10 at epochs {switch[0]}/{switch[1]}/{switch[2]} "
+            title=f"digits, classes 3 -> 5 -> 7 -> 10 from epochs {switch[0] + 1}/{switch[1] + 1}/{switch[2] + 1} "
             f"(test set, seed {seeds[0]})",
         )
         (out / "dynamic_classes.json").write_text(json.dumps({"switch_epochs": switch, "curves": curves}))
