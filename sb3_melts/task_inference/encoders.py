@@ -30,7 +30,15 @@ class ContextEncoder(nn.Module):
         :param masks: (B, T) 1 for real rows; masked rows are zeroed (they already are when built by this package)
         :return: (B, hidden_dim) features ``ReLU(h_T)``
         """
-        return self.hidden_states(contexts, masks)[:, -1]
+        self._check(contexts)
+        if masks is not None:
+            contexts = contexts * masks.unsqueeze(-1)
+        _, h_n = self.gru(contexts)
+        return th.relu(h_n[0])
+
+    def _check(self, contexts: th.Tensor) -> None:
+        if contexts.dim() != 3 or contexts.shape[-1] != self.row_dim:
+            raise ValueError(f"contexts must have shape (B, T, {self.row_dim}), got {tuple(contexts.shape)}")
 
     def hidden_states(self, contexts: th.Tensor, masks: th.Tensor | None = None) -> th.Tensor:
         """
@@ -43,8 +51,7 @@ class ContextEncoder(nn.Module):
         :param masks: (B, T) or None
         :return: (B, T, hidden_dim) ``ReLU(h_t)`` for t = 1..T
         """
-        if contexts.dim() != 3 or contexts.shape[-1] != self.row_dim:
-            raise ValueError(f"contexts must have shape (B, T, {self.row_dim}), got {tuple(contexts.shape)}")
+        self._check(contexts)
         if masks is not None:
             contexts = contexts * masks.unsqueeze(-1)
         outputs, _ = self.gru(contexts)

@@ -1,0 +1,94 @@
+"""Learning signal of SACMelts on MeltsPoint-v0 (3 base tasks: goal, velocity, ring)."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from sklearn.linear_model import LogisticRegression
+from stable_baselines3 import SAC
+
+import melts_envs  # noqa: F401
+from sb3_melts import SACMelts
+from sb3_melts.common.wrappers import ContextObservation
+
+N_W = 8
+SMALL = dict(
+    context_size=N_W,
+    latent_dim=4,
+    encoder_hidden_dim=32,
+    task_inference_batch_size=128,
+    reconstruction="window",
+    sac_context="mean",
+    ent_coef=0.05,
+    learning_rate=1e-3,
+    gamma=0.95,
+    batch_size=128,
+    train_freq=50,
+    learning_starts=1000,
+    policy_kwargs=dict(net_arch=[64, 64]),
+    device="cpu",
+)
+
+
+def probe_accuracy(model: SACMelts, last: int) -> float:
+    """
+    Linear probe: logistic regression from the posterior mean of z to the true base task, on the buffer's windows of
+    the last ``last`` transitions that have a full window; fit on even episodes, scored on odd ones.
+    """
+    buffer = model.replay_buffer
+    slots = (buffer.pos - 1 - np.arange(min(last, buffer.size()))) % buffer.buffer_size
+    envs = np.zeros(len(slots), dtype=np.int64)
+    steps = buffer.episode_steps[slots, 0]
+    slots, envs, steps = slots[steps >= N_W], envs[steps >= N_W], steps[steps >= N_W]
+    contexts, masks = buffer._window_of(slots, envs)
+    with th.no_grad():
+        mu = model.policy.task_inference.encode(th.as_tensor(contexts), th.as_tensor(masks.astype(np.float32))).mu.numpy()
+    labels = buffer.task_ids[slots, 0]
+    episode = ((slots - steps) // 50) % 2 == 0  # whole episodes on either side of the split
+    return LogisticRegression(max_iter=2000).fit(mu[episode], labels[episode]).score(mu[~episode], labels[~episode])
+
+
+def test_linear_probe_on_z_finds_the_base_task() -> None:
+    """After a short run, z of the agent's own windows tells the base task far above chance (1/3), and far above the
+    same probe on the untrained encoder's latents."""
+    model = SACMelts("MlpPolicy", "MeltsPoint-v0", **SMALL, gradient_steps=10, task_inference_ratio=4.0, buffer_size=4000, seed=0)
+    model.learn(1000)  # warm-up: random actions, no training yet
+    untrained = probe_accuracy(model, 1000)
+    model.learn(2000, reset_num_timesteps=False)  # 400 SAC steps, 1600 task-inference steps
+    trained = probe_accuracy(model, 2000)
+    assert trained > 0.55, (trained, untrained)
+    assert trained > untrained + 0.1, (trained, untrained)
+
+
+def zero_shot_return(model, wrap: bool, n_episodes: int = 30) -> float:
+    env = gym.make("MeltsPoint-v0", split="test")
+    if wrap:
+        env = ContextObservation(env, N_W)
+    tasks = env.unwrapped.tasks("test")
+    returns = []
+    for episode in range(n_episodes):
+        obs, _ = env.reset(seed=1000 + episode, options={"task": tasks[episode % len(tasks)]})
+        total, done = 0.0, False
+        while not done:
+            obs, reward, terminated, truncated, _ = env.step(model.predict(obs, deterministic=True)[0])
+            total += reward
+            done = terminated or truncated
+        returns.append(total)
+    return float(np.mean(returns))
+
+
+@pytest.mark.slow
+def test_zero_shot_test_return_beats_sac_without_context() -> None:
+    """Same budget, nets and SAC settings, 3 seeds: MELTS's zero-shot return on the test tasks beats SB3 SAC, which
+    cannot tell the tasks apart (the best task-blind scripted policy gets about -34, the oracle about -5.5)."""
+    budget = 30_000
+    sac_kwargs = {k: SMALL[k] for k in ("ent_coef", "learning_rate", "gamma", "batch_size", "train_freq", "learning_starts", "policy_kwargs", "device")}
+    melts_returns, sac_returns = [], []
+    for seed in range(3):
+        melts = SACMelts("MlpPolicy", "MeltsPoint-v0", **SMALL, gradient_steps=25, task_inference_ratio=0.25, buffer_size=budget, seed=seed)
+        melts_returns.append(zero_shot_return(melts.learn(budget), wrap=True))
+        sac = SAC("MlpPolicy", "MeltsPoint-v0", **sac_kwargs, gradient_steps=25, buffer_size=budget, seed=seed)
+        sac_returns.append(zero_shot_return(sac.learn(budget), wrap=False))
+    assert np.mean(melts_returns) > np.mean(sac_returns) + 3.0, (melts_returns, sac_returns)
