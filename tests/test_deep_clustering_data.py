@@ -184,3 +184,19 @@ def test_cli_bad_arguments(tmp_path):
         main(["--method", "kmeans"])
     with pytest.raises(ValueError, match="data_dir"):
         main(["--dataset", "mnist", "--out", str(tmp_path)])
+
+
+def test_cli_dynamic_classes_writes_curves_and_figure(tmp_path, capsys):
+    _separated_file(tmp_path / "sep.npz", n_per_class=20)
+    out = tmp_path / "dyn"
+    argv = ["--dataset", "file", "--data-dir", str(tmp_path / "sep.npz"), "--dynamic", "--epochs", "4", "--out", str(out)]
+    small = ["--warmup-epochs", "1", "--latent-dim", "3", "--class-counts", "2,3"]
+    assert main([*argv, "--method", "dpmm-vae,gmvae5", *small]) == 0
+    curves = json.loads((out / "dynamic_classes.json").read_text())
+    assert set(curves) == {"dpmm-vae", "gmvae5"}
+    # Two stages over 4 epochs: the third class appears at half time.
+    assert [r["n_classes"] for r in curves["dpmm-vae"]] == [2, 2, 3, 3]
+    assert (out / "dynamic_classes.png").stat().st_size > 1000
+    assert "gmvae5" in capsys.readouterr().out
+    with pytest.raises(ValueError, match="at most 3"):
+        main([*argv, "--method", "gmvae5", "--no-plots"])  # 3 classes cannot make the paper's 3/5/7/10 stages

@@ -55,6 +55,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--test-fraction", type=float, default=0.2, help="held-out share (digits, file); mnist uses t10k")
     p.add_argument("--dynamic", action="store_true", help="run the dynamic-classes experiment (Fig. 12) instead")
     p.add_argument("--switch-epochs", default=None, help="dynamic: comma list of epochs adding classes (default: quarters)")
+    p.add_argument("--class-counts", default="3,5,7,10", help="dynamic: visible classes per stage (paper: 3,5,7,10)")
     p.add_argument("--out", default="runs/deep_clustering", help="output folder")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     p.add_argument("--device", default="auto", help="auto (CUDA when available), cpu or cuda")
@@ -138,15 +139,20 @@ def main(argv: list[str] | None = None) -> int:
         if train.labels is None or test is None or test.labels is None:
             raise SystemExit("error: --dynamic needs labelled data (classes are added over the epochs)")
         n = args.epochs
-        switch = (
-            tuple(int(e) for e in args.switch_epochs.split(",")) if args.switch_epochs else (n // 4, n // 2, 3 * n // 4)
+        switch = tuple(int(e) for e in args.switch_epochs.split(",")) if args.switch_epochs else ()
+        counts = tuple(int(c) for c in args.class_counts.split(","))
+        if not args.switch_epochs:
+            switch = tuple(round(n * i / len(counts)) for i in range(1, len(counts)))
+        curves = dynamic_classes(
+            args.method, train, test, n_epochs=n, switch_epochs=switch, class_counts=counts, seed=args.seed, **kwargs
         )
-        curves = dynamic_classes(args.method, train, test, n_epochs=n, switch_epochs=switch, seed=args.seed, **kwargs)
         (out / "dynamic_classes.json").write_text(json.dumps(curves, indent=1))
         if not args.no_plots:
             from sb3_melts.deep_clustering.plotting import plot_dynamic_classes
 
-            plot_dynamic_classes(curves, out / "dynamic_classes.png")
+            stages = " -> ".join(map(str, counts))
+            title = f"{train.name}: classes {stages} from epochs {'/'.join(str(e + 1) for e in switch)} (test set)"
+            plot_dynamic_classes(curves, out / "dynamic_classes.png", title=title)
         for method, rows in curves.items():
             print(format_scores(method, rows[-1], "test"))
         print(f"wrote {out / 'dynamic_classes.json'}" + ("" if args.no_plots else f" and {out / 'dynamic_classes.png'}"))
