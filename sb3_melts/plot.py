@@ -12,7 +12,7 @@ Writes PNG files (one set per env):
 - ``n_components_<env>.png``: the DPMM's number of clusters K over training (DPMM runs only);
 - ``dpmm_scores_<env>.png``: ARI and NMI of the DPMM clusters against the true base tasks over training;
 - ``ns_recovery_<env>.png``: steps to recover after a task switch over training (non-stationary envs);
-- ``latent_tsne_<algo>_<env>_<n>.png``: t-SNE of the last evaluation's latents, coloured by the true base task
+- ``latent_tsne_<algo>_<env>_seed<s>_<n>.png``: t-SNE of the last evaluation's latents, coloured by the true base task
   and by the DPMM cluster (the paper's Fig. 15), one per run that has latents.
 """
 
@@ -23,6 +23,7 @@ import csv
 import glob
 import math
 import os
+import warnings
 from dataclasses import dataclass
 import numpy as np
 import yaml
@@ -40,7 +41,7 @@ class Run:
 
     @property
     def label(self) -> str:
-        return f"{self.algo}_{self.env}_{os.path.basename(self.path.rstrip(os.sep)).rpartition('_')[2]}"
+        return f"{self.algo}_{self.env}_seed{self.seed}_{os.path.basename(self.path.rstrip(os.sep)).rpartition('_')[2]}"
 
 
 def _read_csv(path: str) -> dict[str, np.ndarray]:
@@ -101,7 +102,8 @@ def mean_interval(values: np.ndarray, axis: int = 0) -> tuple[np.ndarray, np.nda
 
     values = np.asarray(values, dtype=np.float64)
     n = np.sum(~np.isnan(values), axis=axis)
-    with np.errstate(invalid="ignore", divide="ignore"):
+    with np.errstate(invalid="ignore", divide="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # columns with a single seed: no interval, on purpose
         mean = np.nanmean(values, axis=axis) if values.size else np.array([])
         std = np.nanstd(values, axis=axis, ddof=1) if values.shape[axis] > 1 else np.zeros_like(mean)
         half = np.where(n > 1, stats.t.ppf(0.975, np.maximum(n - 1, 1)) * std / np.sqrt(np.maximum(n, 1)), 0.0)

@@ -82,8 +82,8 @@ def test_plots_aggregate_seeds_and_are_written(tmp_path):
             "n_components_MeltsPoint-v0.png",
             "dpmm_scores_MeltsPoint-v0.png",
             "base_task_returns_MeltsPoint-v0.png",
-            "latent_tsne_melts_dpmm_MeltsPoint-v0_1.png",
-            "latent_tsne_sac_MeltsPoint-v0_1.png",
+            "latent_tsne_melts_dpmm_MeltsPoint-v0_seed0_1.png",
+            "latent_tsne_sac_MeltsPoint-v0_seed0_1.png",
         ]
     )
     for path in written:

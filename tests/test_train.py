@@ -155,7 +155,7 @@ def test_plot_cli_on_the_runs(runs, tmp_path, capsys):
         "base_task_returns_MeltsPoint-v0.png",
         "n_components_MeltsPoint-v0.png",
     } <= names
-    assert {"latent_tsne_melts_dpmm_MeltsPoint-v0_1.png", "latent_tsne_melts_gauss_MeltsPoint-v0_1.png"} <= names
+    assert {"latent_tsne_melts_dpmm_MeltsPoint-v0_seed0_1.png", "latent_tsne_melts_gauss_MeltsPoint-v0_seed0_1.png"} <= names
     for path in written:
         assert os.path.getsize(path) > 5000
     assert capsys.readouterr().out.count(".png") == len(written)
