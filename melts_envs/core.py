@@ -36,7 +36,10 @@ class TaskEnvMixin:
     def _init_task_api(self, task_set: TaskSet, split: str) -> None:
         self.task_set = task_set
         self._split = check_split(split)
-        self._task: Task = task_set.tasks(self._split)[0]
+        tasks = task_set.tasks(self._split)
+        if not tasks:
+            raise ValueError(f"The {self._split!r} split is empty (n_test=0); use split='train' or n_test >= 1")
+        self._task: Task = tasks[0]
 
     @property
     def base_tasks(self) -> tuple[str, ...]:

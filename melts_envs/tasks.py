@@ -175,8 +175,9 @@ class TaskSet:
             raise ValueError(f"Base task names must be unique, got {names}")
         if isinstance(self.task_seed, bool) or not isinstance(self.task_seed, (int, np.integer)) or self.task_seed < 0:
             raise ValueError(f"task_seed must be a non-negative int, got {self.task_seed!r}")
-        if self.n_train < 1 or self.n_test < 0:
-            raise ValueError(f"Need n_train >= 1 and n_test >= 0 targets per base task, got {self.n_train}, {self.n_test}")
+        for name, value, least in (("n_train", self.n_train, 1), ("n_test", self.n_test, 0)):
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
+                raise ValueError(f"{name} must be an int >= {least} (targets per base task), got {value!r}")
         train: list[Task] = []
         test: list[Task] = []
         for base_task_id, base in enumerate(self.base_tasks):

@@ -256,6 +256,29 @@ def test_bad_split_and_task_seed():
 @pytest.mark.parametrize(
     ("kwargs", "match"),
     [
+        ({"n_train": 0}, r"n_train must be an int >= 1 \(targets per base task\), got 0"),
+        ({"n_train": 2.5}, r"n_train must be an int >= 1 .*got 2.5"),
+        ({"n_train": "5"}, r"n_train must be an int >= 1 .*got '5'"),
+        ({"n_test": -1}, r"n_test must be an int >= 0 .*got -1"),
+        ({"n_test": True}, r"n_test must be an int >= 0 .*got True"),
+        ({"n_test": 0, "split": "test"}, r"The 'test' split is empty \(n_test=0\); use split='train' or n_test >= 1"),
+    ],
+)
+def test_bad_target_counts_name_the_valid_values(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        gym.make("MeltsPoint-v0", **kwargs)
+
+
+def test_no_test_targets_still_gives_a_train_suite():
+    env = gym.make("MeltsPoint-v0", n_test=0)
+    assert env.unwrapped.tasks("test") == [] and len(env.unwrapped.tasks("train")) == 60
+    _, info = env.reset(seed=0)
+    assert info["task"] in env.unwrapped.tasks("train")
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
         ({"switch_every": 0}, "switch_every must be a positive int"),
         ({"switch_every": -5}, "switch_every must be a positive int"),
         ({"switch_every": 2.5}, "switch_every must be a positive int"),
