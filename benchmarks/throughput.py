@@ -90,6 +90,19 @@ def gru_pass_time(model: SACMelts, batch: int, repeats: int = 5) -> float:
     return statistics.median(times)
 
 
+def multi_env_collection(kwargs: dict[str, Any], common: dict[str, Any], steps: int, n_envs: int = 4) -> tuple[float, float]:
+    """Collection cost per env step with a DummyVecEnv of n_envs (the GRU then runs on n_envs windows at once)."""
+    from stable_baselines3.common.env_util import make_vec_env
+
+    melts = SACMelts("MlpPolicy", make_vec_env(ENV_ID, n_envs=n_envs, seed=0), **{**kwargs, "train_freq": 1, "gradient_steps": 0})
+    sac = SAC("MlpPolicy", make_vec_env(ENV_ID, n_envs=n_envs, seed=0), **common, gradient_steps=0, policy_kwargs=kwargs["policy_kwargs"])
+    out_melts, out_sac = [], []
+    for _ in range(2):
+        out_melts.append(collection_time(melts, steps * n_envs))
+        out_sac.append(collection_time(sac, steps * n_envs))
+    return min(out_melts), min(out_sac)
+
+
 def task_inference_flops(ti: TaskInferenceModel, batch: int, n_w: int, length: int) -> float:
     """FLOPs (multiply-add = 2) of one task-inference step: forward of encoder and decoders, backward = 2x forward."""
     h, r = ti.hidden_dim, ti.row_dim
@@ -145,19 +158,35 @@ def main() -> None:
             ent_coef=kwargs["ent_coef"],
             policy_kwargs=kwargs["policy_kwargs"],
         )
-        # collection only (also fills the buffers past the task-inference batch), same steps for both
-        coll_melts = collection_time(melts, args.collection_steps)
-        coll_sac = collection_time(sac, args.collection_steps)
+        # collection only (also fills the buffers past the task-inference batch), same steps for both, alternated
+        # and the best of the rounds kept: other jobs share these cores
+        coll_melts, coll_sac = [], []
+        for _ in range(2):
+            coll_melts.append(collection_time(melts, args.collection_steps))
+            coll_sac.append(collection_time(sac, args.collection_steps))
+        coll_melts, coll_sac = min(coll_melts), min(coll_sac)
         t_melts = epoch(melts, env_steps)
         t_sac = epoch(sac, env_steps)
         n_ti = int(sac_steps * kwargs["task_inference_ratio"])
-        gru = gru_pass_time(melts, kwargs["batch_size"])
+        # SAC steps alone, alternated with SB3's and with the reference GRU pass, best of 3 rounds
+        steps_melts, steps_sb3, grus, contexts = [], [], [], []
+        for _ in range(3):
+            melts.timings.clear()
+            start = time.perf_counter()
+            melts.train_sac(32, kwargs["batch_size"])
+            steps_melts.append((time.perf_counter() - start) / 32)
+            contexts.append(melts.timings["sac_context"] / 32)
+            start = time.perf_counter()
+            sac.train(gradient_steps=32, batch_size=kwargs["batch_size"])
+            steps_sb3.append((time.perf_counter() - start) / 32)
+            grus.append(gru_pass_time(melts, kwargs["batch_size"], repeats=3))
+        gru = min(grus)
         ti = melts.policy.task_inference
         length = melts.replay_buffer.max_episode_length if kwargs["reconstruction"] == "episode" else melts.context_size + 1
         flops = task_inference_flops(ti, kwargs["task_inference_batch_size"], melts.context_size, length)
         ti_step = t_melts.get("task_inference", 0.0) / max(n_ti, 1)
-        sac_step_melts = t_melts["sac"] / sac_steps
-        sac_step_sb3 = t_sac["train"] / sac_steps
+        sac_step_melts = min(steps_melts)
+        sac_step_sb3 = min(steps_sb3)
         report[name] = dict(
             coll_melts=coll_melts,
             coll_sac=coll_sac,
@@ -169,7 +198,8 @@ def main() -> None:
             ti_step=ti_step,
             sac_step_melts=sac_step_melts,
             sac_step_sb3=sac_step_sb3,
-            context=t_melts.get("sac_context", 0.0) / sac_steps,
+            context=min(contexts),
+            coll4=multi_env_collection(kwargs, common, args.collection_steps // 4),
             hidden=ti.hidden_dim,
             ti_batch=kwargs["task_inference_batch_size"],
             length=length,
@@ -190,6 +220,7 @@ def main() -> None:
             f"  collection per env step: SACMelts {1e3 * coll_melts:.3f} ms, SB3 {1e3 * coll_sac:.3f} ms, "
             f"ratio {coll_melts / coll_sac:.2f} (target <= 1.5)"
         )
+        print(f"  collection per env step with 4 envs: SACMelts {1e3 * r['coll4'][0]:.3f} ms, SB3 {1e3 * r['coll4'][1]:.3f} ms, ratio {r['coll4'][0] / r['coll4'][1]:.2f}")
         print(f"  task-inference step: {ti_step:.3f} s, {flops / 1e9:.1f} GFLOP, {flops / max(ti_step, 1e-9) / 1e9:.1f} GFLOP/s")
         rows.append(name)
     peak = matmul_gflops()
@@ -207,7 +238,8 @@ def write_results(args: argparse.Namespace, env_steps: int, sac_steps: int, repo
         f"Machine: {platform.machine()}, {os.cpu_count()} CPU cores (shared with other jobs), torch {th.__version__}, "
         f"{args.threads} torch thread(s); fp32 matmul peak measured in the run: {peak:.0f} GFLOP/s  ",
         f"Env: {ENV_ID}. Epoch 1/{args.scale} of the reference: {env_steps} env steps, {sac_steps} SAC steps "
-        "(batch 256), task-inference steps at the preset's ratio. SB3 SAC: same net, batch, env steps and SAC steps.",
+        "(batch 256), task-inference steps at the preset's ratio. SB3 SAC: same net, batch, env steps and SAC steps. "
+        "The epoch columns are one run each (time split from SACMelts.timings).",
         "",
         "| preset | SACMelts epoch (s) | SB3 SAC epoch (s) | ratio | collection | task inference | DPMM | SAC steps |",
         "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
@@ -220,16 +252,20 @@ def write_results(args: argparse.Namespace, env_steps: int, sac_steps: int, repo
         lines.append(f"| {name} | {t['total']:.2f} | {r['t_sac']['total']:.2f} | {t['total'] / r['t_sac']['total']:.1f}x | {shares} |")
     lines += [
         "",
+        "SAC steps timed alone (32 steps, alternated with SB3's and with the GRU pass, best of 3 rounds); collection timed "
+        "as learn() without gradient steps (best of 2 alternated rounds), 1 env and a DummyVecEnv of 4.",
+        "",
         "| preset | SAC step SACMelts (ms) | of which z, z' (ms) | SB3 SAC step (ms) | GRU pass, 2 x 256 windows (ms) | "
-        "target SB3 + 1.2 GRU (ms) | collection / env step SACMelts vs SB3 (ms) | ratio (target <= 1.5) |",
-        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+        "target SB3 + 1.2 GRU (ms) | collection / env step SACMelts vs SB3 (ms) | ratio (target <= 1.5) | same, 4 envs | ratio |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
     ]
     for name, r in report.items():
         budget = r["sac_step_sb3"] + 1.2 * r["gru"]
         lines.append(
             f"| {name} (GRU {r['hidden']}) | {1e3 * r['sac_step_melts']:.1f} | {1e3 * r['context']:.1f} | {1e3 * r['sac_step_sb3']:.1f} | "
             f"{1e3 * r['gru']:.1f} | {1e3 * budget:.1f} ({'met' if r['sac_step_melts'] <= budget else 'missed'}) | "
-            f"{1e3 * r['coll_melts']:.3f} vs {1e3 * r['coll_sac']:.3f} | {r['coll_melts'] / r['coll_sac']:.2f} |"
+            f"{1e3 * r['coll_melts']:.3f} vs {1e3 * r['coll_sac']:.3f} | {r['coll_melts'] / r['coll_sac']:.2f} | "
+            f"{1e3 * r['coll4'][0]:.3f} vs {1e3 * r['coll4'][1]:.3f} | {r['coll4'][0] / r['coll4'][1]:.2f} |"
         )
     lines += [
         "",

@@ -311,3 +311,14 @@ def test_dpmm_prior_fits_saves_and_loads(tmp_path) -> None:
     th.testing.assert_close(model.prior.kl(mu, log_var), loaded.prior.kl(mu, log_var))
     loaded.set_env(gym.make("MeltsPoint-v0"))
     loaded.learn(60, reset_num_timesteps=False)
+
+
+def test_eval_callback_on_a_wrapped_eval_env(tmp_path) -> None:
+    from stable_baselines3.common.callbacks import EvalCallback
+    from stable_baselines3.common.monitor import Monitor
+
+    eval_env = Monitor(ContextObservation(gym.make("MeltsPoint-v0", split="test"), 4))
+    callback = EvalCallback(eval_env, eval_freq=50, n_eval_episodes=1, log_path=str(tmp_path), verbose=0)
+    tiny().learn(120, callback=callback)
+    evaluations = np.load(tmp_path / "evaluations.npz")
+    assert evaluations["results"].shape == (2, 1) and np.all(evaluations["ep_lengths"] == 50)
