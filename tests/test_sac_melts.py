@@ -156,8 +156,13 @@ def test_save_load_identity(tmp_path) -> None:
 
 
 def test_load_without_env_and_with_other_context_size(tmp_path) -> None:
+    import io
+
     model = tiny(context_size=2)
     model.save(tmp_path / "m")
+    with open(tmp_path / "m.zip", "rb") as file:  # a file object, with an env to wrap
+        from_file = SACMelts.load(io.BytesIO(file.read()), env="MeltsPoint-v0", device="cpu")
+    assert from_file.observation_space == model.observation_space
     loaded = SACMelts.load(tmp_path / "m", device="cpu")
     assert loaded.context_size == 2 and loaded.env is None
     loaded.set_env(gym.make("MeltsPoint-v0"))
@@ -184,6 +189,8 @@ def test_replay_buffer_round_trip(tmp_path) -> None:
 def test_multi_env_and_vec_normalize_rewards() -> None:
     venv = make_vec_env("MeltsPoint-v0", n_envs=2, seed=0)  # plain DummyVecEnv: re-wrapped by SACMelts
     model = tiny(venv, train_freq=20)
+    again = SACMelts("MlpPolicy", make_vec_env("MeltsPoint-v0", n_envs=2, seed=0), **{**TINY, "seed": None})
+    np.testing.assert_array_equal(again.env.reset()[:, :4], make_vec_env("MeltsPoint-v0", n_envs=2, seed=0).reset())
     assert model.n_envs == 2 and all(model.env.env_is_wrapped(ContextObservation))
     model.learn(160)
     assert model.replay_buffer.size() == 80

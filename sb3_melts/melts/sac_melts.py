@@ -81,7 +81,10 @@ def add_context(env: GymEnv | str | None, context_size: int) -> GymEnv | None:
         check_context_compatible(env.observation_space, env.action_space)
         if type(env) is DummyVecEnv and not any(wrapped):
             envs = [ContextObservation(e, context_size) for e in env.envs]
-            return DummyVecEnv([lambda e=e: e for e in envs])  # type: ignore[misc]
+            rewrapped = DummyVecEnv([lambda e=e: e for e in envs])  # type: ignore[misc]
+            # keep the seeds and options the caller set for the next reset (make_vec_env(seed=...) sets them)
+            rewrapped._seeds, rewrapped._options = env._seeds, env._options
+            return rewrapped
         raise ValueError(
             "SACMelts needs the task-inference context in the observation of every sub-env, and cannot add it to this "
             f"{type(env).__name__} ({'a VecEnvWrapper such as VecNormalize' if isinstance(env, VecEnvWrapper) else 'its envs live elsewhere'}). "
@@ -613,11 +616,14 @@ class SACMelts(SAC):
 
 def _saved_context_size(path: str | pathlib.Path | io.BufferedIOBase) -> int:
     """Read ``context_size`` from a saved model's JSON data without loading the rest."""
-    with open_path(path, "r", verbose=0, suffix="zip") as file:
-        start = file.tell()
-        with zipfile.ZipFile(file) as archive:
+    if isinstance(path, (str, pathlib.Path)):
+        with open_path(path, "r", verbose=0, suffix="zip") as file, zipfile.ZipFile(file) as archive:
             data = json.loads(archive.read("data").decode())
-        file.seek(start)
+    else:  # a file object of the caller: read it, rewind it, leave it open for SAC.load
+        start = path.tell()
+        with zipfile.ZipFile(path) as archive:  # type: ignore[arg-type]
+            data = json.loads(archive.read("data").decode())
+        path.seek(start)
     if "context_size" not in data:
         raise ValueError(f"{path} is not a SACMelts model (no context_size in its data)")
     return int(data["context_size"])
