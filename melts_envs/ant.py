@@ -10,7 +10,7 @@ from gymnasium import utils
 from gymnasium.envs.mujoco.ant_v5 import AntEnv
 from gymnasium.spaces import Box
 
-from melts_envs.mujoco_base import MujocoTaskMixin, check_reward_mode
+from melts_envs.mujoco_base import MujocoTaskMixin, check_reward_mode, clip_action
 from melts_envs.tasks import BaseTask, TaskSet, select_base_tasks
 
 ANT_BASE_TASKS: tuple[BaseTask, ...] = (
@@ -112,7 +112,7 @@ class MeltsAntEnv(MujocoTaskMixin, AntEnv):
         return -float(error @ error) / self._target_sq_norm, -self._ctrl_cost_weight * float(action @ action)
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        action = np.asarray(action, dtype=np.float64).clip(-1.0, 1.0)
+        action = clip_action(action, self.model.nu)
         self.do_simulation(action, self.frame_skip)
         qpos, qvel = self.data.qpos, self.data.qvel
         reward_task, reward_ctrl = self.task_reward(qpos, qvel, action)

@@ -16,7 +16,7 @@ from gymnasium import utils
 from gymnasium.envs.mujoco.half_cheetah_v5 import HalfCheetahEnv
 from gymnasium.spaces import Box
 
-from melts_envs.mujoco_base import MujocoTaskMixin, check_reward_mode
+from melts_envs.mujoco_base import MujocoTaskMixin, check_reward_mode, clip_action
 from melts_envs.tasks import BaseTask, Task, TaskSet, check_split, select_base_tasks
 
 PI = math.pi
@@ -198,7 +198,7 @@ class MeltsCheetahEnv(MujocoTaskMixin, HalfCheetahEnv):
         return -error, -self._ctrl_cost_weight * float(np.dot(action, action))
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        action = np.asarray(action, dtype=np.float64).clip(-1.0, 1.0)
+        action = clip_action(action, self.model.nu)
         qpos, qvel = self.data.qpos, self.data.qvel
         x_before = qpos[0]
         self.do_simulation(action, self.frame_skip)

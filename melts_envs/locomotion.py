@@ -10,7 +10,7 @@ from gymnasium.envs.mujoco.hopper_v5 import HopperEnv
 from gymnasium.envs.mujoco.walker2d_v5 import Walker2dEnv
 from gymnasium.spaces import Box
 
-from melts_envs.mujoco_base import MujocoTaskMixin, check_reward_mode
+from melts_envs.mujoco_base import MujocoTaskMixin, check_reward_mode, clip_action
 from melts_envs.tasks import BaseTask, TaskSet
 
 
@@ -50,11 +50,11 @@ class _TargetVelocityMixin(MujocoTaskMixin):
         return -abs(x_velocity - self._target), alive, -self._ctrl_cost_weight * float(np.dot(action, action))
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        action = np.asarray(action, dtype=np.float64).clip(-1.0, 1.0)
+        action = clip_action(action, self.model.nu)
         qpos = self.data.qpos
         x_before = qpos[0]
         self.do_simulation(action, self.frame_skip)
-        x_velocity = (qpos[0] - x_before) / self._dt
+        x_velocity = float(qpos[0] - x_before) / self._dt
         healthy = bool(self.is_healthy)
         tracking, alive, ctrl = self.task_reward(x_velocity, healthy, action)
         terminated = (not healthy) and self._terminate_when_unhealthy

@@ -8,7 +8,7 @@ import numpy as np
 
 from melts_envs.core import TaskEnvMixin, check_reward_mode
 
-__all__ = ["BASE_TASK_COLORS", "MujocoTaskMixin", "check_reward_mode"]
+__all__ = ["BASE_TASK_COLORS", "MujocoTaskMixin", "check_reward_mode", "clip_action"]
 
 #: RGB colours by base task id, for ``render()``; the first 8 are the reference's Half-Cheetah 8-Task colours
 #: in the c8 order (run forward red, run backward green, ...), later ones cycle.
@@ -22,6 +22,21 @@ BASE_TASK_COLORS: tuple[tuple[float, float, float], ...] = (
     (0.5, 0.5, 0.0),
     (0.5, 0.5, 0.5),
 )
+
+
+def clip_action(action: np.ndarray, n_actuators: int) -> np.ndarray:
+    """
+    :param action: the action given to ``step``
+    :param n_actuators: the model's number of actuators
+    :return: the action as float64, clipped to ``[-1, 1]`` (infinities clip like any out-of-range value)
+    :raises ValueError: wrong shape or NaN (MuJoCo would integrate NaN controls into a NaN state and reward)
+    """
+    action = np.asarray(action, dtype=np.float64)
+    if action.shape != (n_actuators,):
+        raise ValueError(f"action must have shape ({n_actuators},), got {action.shape}")
+    if np.isnan(action).any():
+        raise ValueError(f"action contains NaN: {action}")
+    return action.clip(-1.0, 1.0)
 
 
 class MujocoTaskMixin(TaskEnvMixin):

@@ -73,8 +73,10 @@ class MeltsPointEnv(TaskEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         check_reward_mode(reward_mode, ("reference",))
         if not 0.0 <= lag < 1.0:
             raise ValueError(f"lag must be in [0, 1), got {lag}")
-        if dt <= 0 or arena <= 0:
-            raise ValueError(f"dt and arena must be positive, got dt={dt}, arena={arena}")
+        if not (0 < dt < math.inf and 0 < arena < math.inf):
+            raise ValueError(f"dt and arena must be positive and finite, got dt={dt}, arena={arena}")
+        if not 0 <= ctrl_cost_weight < math.inf:
+            raise ValueError(f"ctrl_cost_weight must be a finite number >= 0, got {ctrl_cost_weight}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"Unknown render_mode {render_mode!r}; valid: {self.metadata['render_modes']} or None")
         self._init_task_api(TaskSet(select_base_tasks(POINT_BASE_TASKS, base_tasks), n_train, n_test, task_seed), split)
@@ -118,8 +120,14 @@ class MeltsPointEnv(TaskEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         return tracking - self.ctrl_cost_weight * (action[0] * action[0] + action[1] * action[1])
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        ax = min(max(float(action[0]), -1.0), 1.0)
-        ay = min(max(float(action[1]), -1.0), 1.0)
+        shape = action.shape if isinstance(action, np.ndarray) else np.shape(action)
+        if shape != (2,):
+            raise ValueError(f"action must have shape (2,), got {shape}")
+        ax, ay = float(action[0]), float(action[1])
+        if ax != ax or ay != ay:  # NaN would silently turn the state and every later reward into NaN
+            raise ValueError(f"action contains NaN: {action}")
+        ax = min(max(ax, -1.0), 1.0)
+        ay = min(max(ay, -1.0), 1.0)
         keep = self.lag
         self._vx = keep * self._vx + (1.0 - keep) * ax
         self._vy = keep * self._vy + (1.0 - keep) * ay

@@ -269,6 +269,29 @@ def test_bad_target_counts_name_the_valid_values(kwargs, match):
         gym.make("MeltsPoint-v0", **kwargs)
 
 
+@pytest.mark.parametrize(
+    ("action", "match"),
+    [
+        (np.array([np.nan, 0.0]), "action contains NaN"),
+        (np.zeros(3), r"action must have shape \(2,\), got \(3,\)"),
+        (0.5, r"action must have shape \(2,\), got \(\)"),
+    ],
+)
+def test_point_rejects_nan_and_misshaped_actions(action, match):
+    env = gym.make("MeltsPoint-v0").unwrapped
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=match):
+        env.step(action)
+    obs, reward, *_ = env.step([np.inf, -np.inf])  # infinities clip like any out-of-range action
+    assert np.all(np.isfinite(obs)) and math.isfinite(reward) and obs[2] == pytest.approx(0.3)
+
+
+@pytest.mark.parametrize("kwargs", [{"dt": float("nan")}, {"arena": float("inf")}, {"ctrl_cost_weight": -1.0}])
+def test_point_rejects_non_finite_or_negative_constants(kwargs):
+    with pytest.raises(ValueError, match="must be"):
+        gym.make("MeltsPoint-v0", **kwargs)
+
+
 def test_no_test_targets_still_gives_a_train_suite():
     env = gym.make("MeltsPoint-v0", n_test=0)
     assert env.unwrapped.tasks("test") == [] and len(env.unwrapped.tasks("train")) == 60

@@ -241,6 +241,21 @@ def test_velocity_suites_reward_alive_bonus_and_termination(env_id):
     assert no_term.step(np.zeros(env.action_space.shape, np.float32))[2] is False
 
 
+@pytest.mark.parametrize("env_id", ["MeltsCheetah8-v0", "MeltsHopperVel-v0", "MeltsAntGoalVel-v0"])
+def test_nan_or_misshaped_action_is_rejected_before_it_reaches_mujoco(env_id):
+    env = gym.make(env_id).unwrapped
+    env.reset(seed=0)
+    n = env.action_space.shape[0]
+    with pytest.raises(ValueError, match="action contains NaN"):
+        env.step(np.full(n, np.nan))
+    with pytest.raises(ValueError, match=rf"action must have shape \({n},\), got \({n + 1},\)"):
+        env.step(np.zeros(n + 1))
+    assert np.all(np.isfinite(env.data.qpos)) and np.all(np.isfinite(env.data.ctrl))
+    obs, reward, *_ = env.step(np.full(n, np.inf))  # clipped to 1 like any out-of-range action
+    np.testing.assert_array_equal(env.data.ctrl, np.ones(n))
+    assert np.all(np.isfinite(obs)) and type(reward) is float
+
+
 @pytest.mark.parametrize("name", ["goal", "velocity"])
 def test_ant_observation_and_reward_by_hand(name):
     env = gym.make("MeltsAntGoalVel-v0").unwrapped
