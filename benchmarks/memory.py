@@ -48,7 +48,8 @@ def main() -> None:
         "Bytes per transition = `nbytes` of every stored array / capacity. SB3's ReplayBuffer is SB3 SAC's buffer on the "
         "plain env (float32 obs); 'SB3 on wrapped obs' is what a stacked window in every observation would cost.",
         "",
-        "| env | obs / act dims | MeltsReplayBuffer (B) | SB3 ReplayBuffer (B) | ratio (target <= 1.1) | SB3 on wrapped obs (B) |",
+        "| env | obs / act dims | MeltsReplayBuffer (B) | SB3 ReplayBuffer (B) | ratio (target <= 1.1) "
+        "| SB3 on wrapped obs (B) |",
         "| --- | --- | ---: | ---: | ---: | ---: |",
     ]
     for env_id in ("MeltsCheetah8-v0", "MeltsPoint-v0"):
@@ -60,11 +61,15 @@ def main() -> None:
         per = [melts.nbytes() / args.capacity, sb3_nbytes(sb3) / args.capacity, sb3_nbytes(stacked) / args.capacity]
         dims = f"{plain.observation_space.shape[0]} / {plain.action_space.shape[0]}"
         lines.append(f"| {env_id} | {dims} | {per[0]:.1f} | {per[1]:.1f} | {per[0] / per[1]:.3f} | {per[2]:.0f} |")
-        print(f"{env_id}: MeltsReplayBuffer {per[0]:.1f} B, SB3 ReplayBuffer {per[1]:.1f} B ({per[0] / per[1]:.3f}x), SB3 on wrapped obs {per[2]:.0f} B")
+        print(
+            f"{env_id}: MeltsReplayBuffer {per[0]:.1f} B, SB3 ReplayBuffer {per[1]:.1f} B ({per[0] / per[1]:.3f}x), "
+            f"SB3 on wrapped obs {per[2]:.0f} B"
+        )
         del melts, sb3, stacked
     lines += [
         "",
-        "MeltsReplayBuffer stores s, s', a (float32), r (float32), done and timeout (bool: 1 byte each, SB3 uses float32), the "
+        "MeltsReplayBuffer stores s, s', a (float32), r (float32), done and timeout (bool: 1 byte each, SB3 uses "
+        "float32), the "
         "step index inside the episode (int32; it locates episode starts for the windows) and the true base-task id "
         "(int16, diagnostics only; `store_task_ids=False` drops it).",
         "",

@@ -22,7 +22,6 @@ import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch as th
 
 import melts_envs  # noqa: F401
@@ -94,8 +93,9 @@ def multi_env_collection(kwargs: dict[str, Any], common: dict[str, Any], steps: 
     """Collection cost per env step with a DummyVecEnv of n_envs (the GRU then runs on n_envs windows at once)."""
     from stable_baselines3.common.env_util import make_vec_env
 
-    melts = SACMelts("MlpPolicy", make_vec_env(ENV_ID, n_envs=n_envs, seed=0), **{**kwargs, "train_freq": 1, "gradient_steps": 0})
-    sac = SAC("MlpPolicy", make_vec_env(ENV_ID, n_envs=n_envs, seed=0), **common, gradient_steps=0, policy_kwargs=kwargs["policy_kwargs"])
+    melts_env, sac_env = make_vec_env(ENV_ID, n_envs=n_envs, seed=0), make_vec_env(ENV_ID, n_envs=n_envs, seed=0)
+    melts = SACMelts("MlpPolicy", melts_env, **{**kwargs, "train_freq": 1, "gradient_steps": 0})
+    sac = SAC("MlpPolicy", sac_env, **common, gradient_steps=0, policy_kwargs=kwargs["policy_kwargs"])
     out_melts, out_sac = [], []
     for _ in range(2):
         out_melts.append(collection_time(melts, steps * n_envs))
@@ -207,7 +207,8 @@ def main() -> None:
         r = report[name]
         print(f"== {name} (GRU {ti.hidden_dim}, task-inference batch {r['ti_batch']} x {length} target rows)")
         print(f"epoch 1/{args.scale}: {env_steps} env steps, {sac_steps} SAC steps, {n_ti} task-inference steps")
-        print(f"  SACMelts {t_melts['total']:.2f} s, SB3 SAC {t_sac['total']:.2f} s, ratio {t_melts['total'] / t_sac['total']:.1f}x")
+        ratio = t_melts["total"] / t_sac["total"]
+        print(f"  SACMelts {t_melts['total']:.2f} s, SB3 SAC {t_sac['total']:.2f} s, ratio {ratio:.1f}x")
         for part in ("collection", "task_inference", "prior_fit", "sac"):
             print(f"    {part:15s} {t_melts.get(part, 0.0):8.3f} s  {100 * t_melts.get(part, 0.0) / t_melts['total']:5.1f} %")
         budget = sac_step_sb3 + 1.2 * gru
@@ -220,8 +221,13 @@ def main() -> None:
             f"  collection per env step: SACMelts {1e3 * coll_melts:.3f} ms, SB3 {1e3 * coll_sac:.3f} ms, "
             f"ratio {coll_melts / coll_sac:.2f} (target <= 1.5)"
         )
-        print(f"  collection per env step with 4 envs: SACMelts {1e3 * r['coll4'][0]:.3f} ms, SB3 {1e3 * r['coll4'][1]:.3f} ms, ratio {r['coll4'][0] / r['coll4'][1]:.2f}")
-        print(f"  task-inference step: {ti_step:.3f} s, {flops / 1e9:.1f} GFLOP, {flops / max(ti_step, 1e-9) / 1e9:.1f} GFLOP/s")
+        coll4 = r["coll4"]
+        print(
+            f"  collection per env step with 4 envs: SACMelts {1e3 * coll4[0]:.3f} ms, SB3 {1e3 * coll4[1]:.3f} ms, "
+            f"ratio {coll4[0] / coll4[1]:.2f}"
+        )
+        rate = flops / max(ti_step, 1e-9) / 1e9
+        print(f"  task-inference step: {ti_step:.3f} s, {flops / 1e9:.1f} GFLOP, {rate:.1f} GFLOP/s")
         rows.append(name)
     peak = matmul_gflops()
     print(f"fp32 matmul 1024^3 on {args.threads} thread(s): {peak:.1f} GFLOP/s")
@@ -246,23 +252,25 @@ def write_results(args: argparse.Namespace, env_steps: int, sac_steps: int, repo
     ]
     for name, r in report.items():
         t = r["t_melts"]
-        shares = " | ".join(
-            f"{t.get(p, 0.0):.2f} s ({100 * t.get(p, 0.0) / t['total']:.0f} %)" for p in ("collection", "task_inference", "prior_fit", "sac")
-        )
-        lines.append(f"| {name} | {t['total']:.2f} | {r['t_sac']['total']:.2f} | {t['total'] / r['t_sac']['total']:.1f}x | {shares} |")
+        parts = ("collection", "task_inference", "prior_fit", "sac")
+        shares = " | ".join(f"{t.get(p, 0.0):.2f} s ({100 * t.get(p, 0.0) / t['total']:.0f} %)" for p in parts)
+        sb3_total = r["t_sac"]["total"]
+        lines.append(f"| {name} | {t['total']:.2f} | {sb3_total:.2f} | {t['total'] / sb3_total:.1f}x | {shares} |")
     lines += [
         "",
         "SAC steps timed alone (32 steps, alternated with SB3's and with the GRU pass, best of 3 rounds); collection timed "
         "as learn() without gradient steps (best of 2 alternated rounds), 1 env and a DummyVecEnv of 4.",
         "",
         "| preset | SAC step SACMelts (ms) | of which z, z' (ms) | SB3 SAC step (ms) | GRU pass, 2 x 256 windows (ms) | "
-        "target SB3 + 1.2 GRU (ms) | collection / env step SACMelts vs SB3 (ms) | ratio (target <= 1.5) | same, 4 envs | ratio |",
+        "target SB3 + 1.2 GRU (ms) | collection / env step SACMelts vs SB3 (ms) | ratio (target <= 1.5) | "
+        "same, 4 envs | ratio |",
         "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
     ]
     for name, r in report.items():
         budget = r["sac_step_sb3"] + 1.2 * r["gru"]
         lines.append(
-            f"| {name} (GRU {r['hidden']}) | {1e3 * r['sac_step_melts']:.1f} | {1e3 * r['context']:.1f} | {1e3 * r['sac_step_sb3']:.1f} | "
+            f"| {name} (GRU {r['hidden']}) | {1e3 * r['sac_step_melts']:.1f} | {1e3 * r['context']:.1f} | "
+            f"{1e3 * r['sac_step_sb3']:.1f} | "
             f"{1e3 * r['gru']:.1f} | {1e3 * budget:.1f} ({'met' if r['sac_step_melts'] <= budget else 'missed'}) | "
             f"{1e3 * r['coll_melts']:.3f} vs {1e3 * r['coll_sac']:.3f} | {r['coll_melts'] / r['coll_sac']:.2f} | "
             f"{1e3 * r['coll4'][0]:.3f} vs {1e3 * r['coll4'][1]:.3f} | {r['coll4'][0] / r['coll4'][1]:.2f} |"

@@ -42,7 +42,9 @@ def make_buffer(capacity: int, n_envs: int, context_size: int, **kwargs) -> Melt
     layout = ContextLayout(OBS_DIM, ACT_DIM, context_size)
     obs_space = spaces.Box(-np.inf, np.inf, (layout.flat_dim,), np.float32)
     act_space = spaces.Box(-1, 1, (ACT_DIM,), np.float32)
-    return MeltsReplayBuffer(capacity * n_envs, obs_space, act_space, device="cpu", n_envs=n_envs, context_size=context_size, **kwargs)
+    return MeltsReplayBuffer(
+        capacity * n_envs, obs_space, act_space, device="cpu", n_envs=n_envs, context_size=context_size, **kwargs
+    )
 
 
 def fill(buffer: MeltsReplayBuffer, n_steps: int, seed: int = 0) -> list[list[dict]]:
@@ -269,7 +271,9 @@ def test_bad_buffer_arguments() -> None:
     obs_space = spaces.Box(-1, 1, (layout.flat_dim,), np.float32)
     act_space = spaces.Box(-1, 1, (ACT_DIM,), np.float32)
     with pytest.raises(ValueError, match="optimize_memory_usage"):
-        MeltsReplayBuffer(10, obs_space, act_space, optimize_memory_usage=True, handle_timeout_termination=False, context_size=3)
+        MeltsReplayBuffer(
+            10, obs_space, act_space, optimize_memory_usage=True, handle_timeout_termination=False, context_size=3
+        )
     with pytest.raises(ValueError, match="recency must be one of"):
         MeltsReplayBuffer(10, obs_space, act_space, context_size=3, recency="exponential")
     with pytest.raises(ValueError, match="not a ContextObservation vector"):

@@ -92,7 +92,8 @@ def test_predict_loop_equals_evaluate_policy() -> None:
     assert dones[0]
     seen = []
     env.seed(5)
-    evaluate_policy(model, env, n_eval_episodes=1, deterministic=True, callback=lambda loc, _: seen.append(loc["actions"].copy()))
+    record = lambda loc, _: seen.append(loc["actions"].copy())  # noqa: E731
+    evaluate_policy(model, env, n_eval_episodes=1, deterministic=True, callback=record)
     np.testing.assert_array_equal(np.concatenate(loop_actions), np.concatenate(seen))
     # the window matters: the same s with another window gives another action
     obs = env.reset()
@@ -114,7 +115,7 @@ def test_single_observation_predict_and_infer_task() -> None:
     batch = model.infer_task(np.stack([obs, obs]))
     assert batch.mean.shape == (2, 3)
     np.testing.assert_allclose(batch.mean[0], task.mean, atol=1e-6)
-    with pytest.raises(ValueError, match="plain observation of size 4.*ContextObservation"):
+    with pytest.raises(ValueError, match=r"plain observation of size 4.*ContextObservation"):
         model.predict(obs[:4])
     with pytest.raises(ValueError, match="Unexpected observation shape"):
         model.predict(obs[:7])

@@ -53,7 +53,9 @@ def probe_accuracy(model: SACMelts, last: int) -> float:
 def test_linear_probe_on_z_finds_the_base_task() -> None:
     """After a short run, z of the agent's own windows tells the base task far above chance (1/3), and far above the
     same probe on the untrained encoder's latents."""
-    model = SACMelts("MlpPolicy", "MeltsPoint-v0", **SMALL, gradient_steps=10, task_inference_ratio=4.0, buffer_size=4000, seed=0)
+    model = SACMelts(
+        "MlpPolicy", "MeltsPoint-v0", **SMALL, gradient_steps=10, task_inference_ratio=4.0, buffer_size=4000, seed=0
+    )
     model.learn(1000)  # warm-up: random actions, no training yet
     untrained = probe_accuracy(model, 1000)
     model.learn(2000, reset_num_timesteps=False)  # 400 SAC steps, 1600 task-inference steps
@@ -84,10 +86,13 @@ def test_zero_shot_test_return_beats_sac_without_context() -> None:
     """Same budget, nets and SAC settings, 3 seeds: MELTS's zero-shot return on the test tasks beats SB3 SAC, which
     cannot tell the tasks apart (the best task-blind scripted policy gets about -34, the oracle about -5.5)."""
     budget = 30_000
-    sac_kwargs = {k: SMALL[k] for k in ("ent_coef", "learning_rate", "gamma", "batch_size", "train_freq", "learning_starts", "policy_kwargs", "device")}
+    shared = ("ent_coef", "learning_rate", "gamma", "batch_size", "train_freq", "learning_starts", "policy_kwargs", "device")
+    sac_kwargs = {k: SMALL[k] for k in shared}
     melts_returns, sac_returns = [], []
     for seed in range(3):
-        melts = SACMelts("MlpPolicy", "MeltsPoint-v0", **SMALL, gradient_steps=25, task_inference_ratio=0.25, buffer_size=budget, seed=seed)
+        melts = SACMelts(
+            "MlpPolicy", "MeltsPoint-v0", **SMALL, gradient_steps=25, task_inference_ratio=0.25, buffer_size=budget, seed=seed
+        )
         melts_returns.append(zero_shot_return(melts.learn(budget), wrap=True))
         sac = SAC("MlpPolicy", "MeltsPoint-v0", **sac_kwargs, gradient_steps=25, buffer_size=budget, seed=seed)
         sac_returns.append(zero_shot_return(sac.learn(budget), wrap=False))

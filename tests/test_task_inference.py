@@ -92,7 +92,9 @@ def test_task_inference_learns_to_separate_tasks() -> None:
     th.manual_seed(0)
     rng = np.random.default_rng(0)
     weights = th.tensor([[1.0, 0.0], [0.0, 1.0], [-1.0, -1.0]])
-    model = TaskInferenceModel(obs_dim=2, action_dim=1, latent_dim=2, hidden_dim=32, state_decoder_arch=[32], reward_decoder_arch=[32, 32])
+    model = TaskInferenceModel(
+        obs_dim=2, action_dim=1, latent_dim=2, hidden_dim=32, state_decoder_arch=[32], reward_decoder_arch=[32, 32]
+    )
     prior = GaussianPrior(2)
     optimizer = th.optim.Adam(model.parameters(), lr=3e-3)
 

@@ -73,7 +73,9 @@ class MeltsPolicy(SACPolicy):
             raise ValueError(f"latent_dim must be an integer >= 1, got {latent_dim!r}")
         if task_inference_lr <= 0:
             raise ValueError(f"task_inference_lr must be positive, got {task_inference_lr}")
-        self.layout = ContextLayout.from_flat_dim(int(observation_space.shape[0]), int(action_space.shape[0]), int(context_size))
+        self.layout = ContextLayout.from_flat_dim(
+            int(observation_space.shape[0]), int(action_space.shape[0]), int(context_size)
+        )
         self.context_size = int(context_size)
         self.latent_dim = int(latent_dim)
         self.encoder_hidden_dim = encoder_hidden_dim

@@ -85,9 +85,10 @@ def add_context(env: GymEnv | str | None, context_size: int) -> GymEnv | None:
             # keep the seeds and options the caller set for the next reset (make_vec_env(seed=...) sets them)
             rewrapped._seeds, rewrapped._options = env._seeds, env._options
             return rewrapped
+        why = "a VecEnvWrapper such as VecNormalize" if isinstance(env, VecEnvWrapper) else "its envs live elsewhere"
         raise ValueError(
             "SACMelts needs the task-inference context in the observation of every sub-env, and cannot add it to this "
-            f"{type(env).__name__} ({'a VecEnvWrapper such as VecNormalize' if isinstance(env, VecEnvWrapper) else 'its envs live elsewhere'}). "
+            f"{type(env).__name__} ({why}). "
             "Build it with the wrapper inside, e.g. make_vec_env(env_id, n_envs, wrapper_class=ContextObservation, "
             f"wrapper_kwargs=dict(context_size={context_size})), then wrap VecNormalize around that."
         )
@@ -248,7 +249,8 @@ class SACMelts(SAC):
         if max_reconstruction_steps is not None:
             max_reconstruction_steps = _positive_int("max_reconstruction_steps", max_reconstruction_steps)
         self.max_reconstruction_steps = max_reconstruction_steps
-        for name, weight in (("state_loss_weight", state_loss_weight), ("reward_loss_weight", reward_loss_weight), ("kl_weight", kl_weight)):
+        weights = {"state_loss_weight": state_loss_weight, "reward_loss_weight": reward_loss_weight, "kl_weight": kl_weight}
+        for name, weight in weights.items():
             if not weight >= 0:
                 raise ValueError(f"{name} must be >= 0, got {weight}")
         self.state_loss_weight = float(state_loss_weight)
@@ -258,7 +260,9 @@ class SACMelts(SAC):
         _choice("sac_context", sac_context, SAC_CONTEXTS)
         _choice("next_context", next_context, NEXT_CONTEXTS)
         if optimize_memory_usage:
-            raise ValueError("SACMelts does not support optimize_memory_usage=True: MeltsReplayBuffer already stores each transition once")
+            raise ValueError(
+                "SACMelts does not support optimize_memory_usage=True: MeltsReplayBuffer already stores each transition once"
+            )
         if replay_buffer_class is None:
             replay_buffer_class = MeltsReplayBuffer
         elif not (isinstance(replay_buffer_class, type) and issubclass(replay_buffer_class, MeltsReplayBuffer)):
@@ -338,7 +342,8 @@ class SACMelts(SAC):
     def _setup_model(self) -> None:
         super()._setup_model()
         if self.observation_space is not None and self.action_space is not None:
-            ContextLayout.from_flat_dim(int(self.observation_space.shape[0]), int(self.action_space.shape[0]), self.context_size)
+            flat_dim, action_dim = int(self.observation_space.shape[0]), int(self.action_space.shape[0])
+            ContextLayout.from_flat_dim(flat_dim, action_dim, self.context_size)
         self._check_vec_normalize()
         self.replay_buffer.seed(self.seed)
         self.task_inference = self.policy.task_inference
@@ -444,7 +449,9 @@ class SACMelts(SAC):
         stats: defaultdict[str, list[float]] = defaultdict(list)
         for _ in range(n_steps):
             data = self.replay_buffer.sample_task_inference(
-                self.task_inference_batch_size, reconstruction=self.reconstruction, max_episode_steps=self.max_reconstruction_steps
+                self.task_inference_batch_size,
+                reconstruction=self.reconstruction,
+                max_episode_steps=self.max_reconstruction_steps,
             )
             posterior = model.encode(data.contexts, data.context_masks)
             z = model.sample(posterior)

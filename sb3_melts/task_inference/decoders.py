@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Sequence
 
 import torch as th
@@ -31,7 +32,7 @@ class TransitionDecoder(nn.Module):
         self.input_sa = nn.Linear(obs_dim + action_dim, sizes[0])
         self.input_z = nn.Linear(latent_dim, sizes[0], bias=False)
         layers: list[nn.Module] = [nn.ReLU()]
-        for n_in, n_out in zip(sizes[:-1], sizes[1:], strict=True):
+        for n_in, n_out in itertools.pairwise(sizes):
             layers += [nn.Linear(n_in, n_out), nn.ReLU()]
         layers.append(nn.Linear(sizes[-1], output_dim))
         self.body = nn.Sequential(*layers)
