@@ -330,3 +330,32 @@ def test_eval_callback_on_a_wrapped_eval_env(tmp_path) -> None:
     tiny().learn(120, callback=callback)
     evaluations = np.load(tmp_path / "evaluations.npz")
     assert evaluations["results"].shape == (2, 1) and np.all(evaluations["ep_lengths"] == 50)
+
+
+@pytest.mark.parametrize(
+    "options",
+    [
+        dict(next_context="exact", sac_context="sample", reconstruction="episode", recency="paper"),
+        dict(next_context="same", sac_context="mean", reconstruction="window", recency="uniform", ent_coef="auto"),
+    ],
+)
+def test_context_options_run(options) -> None:
+    model = tiny(**options).learn(100)
+    assert np.isfinite(model.logger.name_to_value["train/critic_loss"])
+    data = model.replay_buffer.sample(8)
+    z, next_z = model.policy.sac_latents(data.contexts, data.context_masks)
+    with th.no_grad():
+        own = model.policy.task_inference.encode(data.contexts[:, 1:], data.context_masks[:, 1:]).mu
+    if options["next_context"] == "exact" and options["sac_context"] == "mean":
+        th.testing.assert_close(next_z, own)
+    if options["next_context"] == "same":
+        th.testing.assert_close(z, next_z)
+
+
+def test_exact_next_context_is_the_window_of_s_prime() -> None:
+    model = tiny(next_context="exact", sac_context="mean").learn(100)
+    data = model.replay_buffer.sample(16)
+    z, next_z = model.policy.sac_latents(data.contexts, data.context_masks)
+    with th.no_grad():
+        th.testing.assert_close(z, model.policy.task_inference.encode(data.contexts[:, :-1], data.context_masks[:, :-1]).mu)
+        th.testing.assert_close(next_z, model.policy.task_inference.encode(data.contexts[:, 1:], data.context_masks[:, 1:]).mu)
