@@ -1,3 +1,5 @@
+import re
+
 import numpy as np
 import pytest
 import torch as th
@@ -133,6 +135,43 @@ def test_bad_input_gives_clear_errors(data):
         GMVAE(beta=-1.0)
 
 
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"beta": float("nan")}, r"beta must be a finite number >= 0, got nan"),
+        ({"learning_rate": float("inf")}, r"learning_rate must be a finite number > 0, got inf"),
+        ({"latent_dim": 2.5}, r"latent_dim must be an int >= 1, got 2.5"),
+        ({"latent_dim": "a"}, r"latent_dim must be an int >= 1, got 'a'"),
+        ({"batch_size": 0}, r"batch_size must be an int >= 1, got 0"),
+        ({"warmup_epochs": True}, r"warmup_epochs must be an int >= 1, got True"),
+        ({"channels": (8,)}, r"channels must be two ints"),
+        ({"channels": (8, 0)}, r"channels must be an int >= 1, got 0"),
+        ({"hidden_dim": -3}, r"hidden_dim must be an int >= 1, got -3"),
+    ],
+)
+def test_bad_constructor_arguments_fail_at_once_with_the_valid_range(kwargs, match):
+    for cls in (DPMMVAE, GaussVAE, GMVAE):
+        with pytest.raises(ValueError, match=match):
+            cls(**kwargs)
+
+
+@pytest.mark.parametrize("method", ["dpmm-vae", "vae+gmm5"])
+def test_divergence_is_named_before_the_prior_sees_nan_latents(method, data):
+    images, _ = data
+    model = make_model(method, seed=0, warmup_epochs=1, **{**SMALL, "learning_rate": 1e12})
+    with pytest.raises(FloatingPointError, match=rf"{re.escape(method)}: the loss became nan in epoch 1; lower learning_rate or beta"):
+        model.fit(images[:48], epochs=2)
+
+
+def test_bad_dpmm_settings_and_counts_fail_in_the_constructor():
+    with pytest.raises(ValueError, match="gamma0 must be a positive finite number, got -1"):
+        DPMMVAE(dpmm_kwargs={"gamma0": -1})
+    with pytest.raises(ValueError, match="n_clusters must be an int >= 1, got 0"):
+        GaussVAE(n_clusters=0)
+    with pytest.raises(ValueError, match="n_components must be an int >= 1, got 2.5"):
+        GMVAE(n_components=2.5)
+
+
 def test_evaluate_without_labels_skips_the_metrics(data):
     images, labels = data
     model = GaussVAE(n_clusters=3, seed=0, epochs=2, **SMALL).fit(images)
@@ -150,6 +189,8 @@ def test_class_schedule():
         class_schedule(8, (2, 4), (3, 5, 7, 10), tuple(range(10)))
     with pytest.raises(ValueError, match="< n_epochs"):
         class_schedule(8, (2, 4, 8), (3, 5, 7, 10), tuple(range(10)))
+    with pytest.raises(ValueError, match="strictly increasing"):
+        class_schedule(8, (2, 2, 6), (3, 5, 7, 10), tuple(range(10)))  # the 5-class stage would never run
 
 
 def test_dynamic_classes_grows_k():

@@ -5,7 +5,7 @@ import struct
 import numpy as np
 import pytest
 
-from sb3_melts.deep_clustering.__main__ import main
+from sb3_melts.deep_clustering.__main__ import cli, main
 from sb3_melts.deep_clustering.datasets import (
     ImageDataset,
     check_images,
@@ -184,6 +184,19 @@ def test_cli_bad_arguments(tmp_path):
         main(["--method", "kmeans"])
     with pytest.raises(ValueError, match="data_dir"):
         main(["--dataset", "mnist", "--out", str(tmp_path)])
+    with pytest.raises(SystemExit):  # argparse names the bad list instead of int()'s message
+        main(["--dynamic", "--switch-epochs", "a,b", "--out", str(tmp_path)])
+    with pytest.raises(ValueError, match=r"4 stages \(--class-counts\) needs --epochs >= 4, got 2"):
+        main(["--dynamic", "--epochs", "2", "--no-plots", "--out", str(tmp_path)])
+
+
+def test_cli_reports_bad_lists_and_bad_values_as_one_error_line(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        cli(["--dynamic", "--switch-epochs", "a,b", "--out", str(tmp_path)])
+    assert exit_info.value.code == 2
+    assert "expected comma-separated integers such as 15,30,45, got 'a,b'" in capsys.readouterr().err
+    assert cli(["--beta", "nan", "--epochs", "1", "--no-plots", "--out", str(tmp_path)]) == 2
+    assert capsys.readouterr().err == "error: beta must be a finite number >= 0, got nan\n"
 
 
 def test_cli_dynamic_classes_writes_curves_and_figure(tmp_path, capsys):

@@ -39,6 +39,17 @@ def parse_methods(text: str) -> list[str]:
     return methods
 
 
+def parse_int_list(text: str) -> tuple[int, ...]:
+    """
+    :param text: comma-separated integers, e.g. ``15,30,45``
+    :return: the integers
+    """
+    try:
+        return tuple(int(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers such as 15,30,45, got {text!r}") from None
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m sb3_melts.deep_clustering", description=__doc__.split("\n\n")[0])
     p.add_argument("--dataset", choices=DATASET_NAMES, default="digits", help="digits (bundled, default), mnist, file")
@@ -54,8 +65,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--warmup-epochs", type=int, default=DIGITS_DEFAULTS["warmup_epochs"], help="epochs of N(0, I) first")
     p.add_argument("--test-fraction", type=float, default=0.2, help="held-out share (digits, file); mnist uses t10k")
     p.add_argument("--dynamic", action="store_true", help="run the dynamic-classes experiment (Fig. 12) instead")
-    p.add_argument("--switch-epochs", default=None, help="dynamic: comma list of epochs adding classes (default: quarters)")
-    p.add_argument("--class-counts", default="3,5,7,10", help="dynamic: visible classes per stage (paper: 3,5,7,10)")
+    p.add_argument(
+        "--switch-epochs", type=parse_int_list, default=None, help="dynamic: comma list of epochs adding classes (default: quarters)"
+    )
+    p.add_argument(
+        "--class-counts", type=parse_int_list, default=(3, 5, 7, 10), help="dynamic: visible classes per stage (paper: 3,5,7,10)"
+    )
     p.add_argument("--out", default="runs/deep_clustering", help="output folder")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     p.add_argument("--device", default="auto", help="auto (CUDA when available), cpu or cuda")
@@ -139,9 +154,11 @@ def main(argv: list[str] | None = None) -> int:
         if train.labels is None or test is None or test.labels is None:
             raise SystemExit("error: --dynamic needs labelled data (classes are added over the epochs)")
         n = args.epochs
-        switch = tuple(int(e) for e in args.switch_epochs.split(",")) if args.switch_epochs else ()
-        counts = tuple(int(c) for c in args.class_counts.split(","))
-        if not args.switch_epochs:
+        counts = args.class_counts
+        switch = args.switch_epochs
+        if switch is None:
+            if n < len(counts):
+                raise ValueError(f"--dynamic with {len(counts)} stages (--class-counts) needs --epochs >= {len(counts)}, got {n}")
             switch = tuple(round(n * i / len(counts)) for i in range(1, len(counts)))
         curves = dynamic_classes(
             args.method, train, test, n_epochs=n, switch_epochs=switch, class_counts=counts, seed=args.seed, **kwargs
@@ -184,9 +201,19 @@ def _json_default(obj: Any) -> Any:
     raise TypeError(f"not JSON serialisable: {type(obj)}")
 
 
-if __name__ == "__main__":
+def cli(argv: list[str] | None = None) -> int:
+    """
+    :func:`main` as the console runs it: a bad input or a diverged run prints one ``error:`` line, exit status 2.
+
+    :param argv: the arguments (default: ``sys.argv[1:]``)
+    :return: the exit status
+    """
     try:
-        sys.exit(main())
-    except (ValueError, FileNotFoundError, TypeError) as exc:
+        return main(argv)
+    except (ValueError, FileNotFoundError, TypeError, FloatingPointError) as exc:
         print(f"error: {exc}", file=sys.stderr)
-        sys.exit(2)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(cli())

@@ -9,6 +9,8 @@ update, the cluster assignment and the cluster distributions used for sampling.
 
 from __future__ import annotations
 
+import math
+import numbers
 import time
 from abc import ABC, abstractmethod
 from typing import Any, Literal
@@ -21,6 +23,23 @@ from sb3_melts.deep_clustering.datasets import ImageDataset, check_images
 from sb3_melts.deep_clustering.networks import ConvVAE
 
 RECON_LOSSES = ("mse", "bce")
+
+
+def _is_real(value: Any) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def check_count(name: str, value: Any, least: int = 1) -> int:
+    """
+    :param name: the argument's name, for the error message
+    :param value: the value to check
+    :param least: the smallest valid value
+    :return: ``value`` as an int
+    :raises ValueError: when ``value`` is not an integer >= ``least`` (floats such as 2.5 are not rounded)
+    """
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < least:
+        raise ValueError(f"{name} must be an int >= {least}, got {value!r}")
+    return int(value)
 
 
 class NotFittedError(RuntimeError):
@@ -67,20 +86,20 @@ class VAEClusterer(ABC):
         device: th.device | str = "auto",
         verbose: int = 0,
     ) -> None:
-        if int(latent_dim) < 1:
-            raise ValueError(f"latent_dim must be >= 1, got {latent_dim}")
-        if beta < 0:
-            raise ValueError(f"beta must be >= 0, got {beta}")
-        if learning_rate <= 0:
-            raise ValueError(f"learning_rate must be > 0, got {learning_rate}")
-        if int(batch_size) < 1:
-            raise ValueError(f"batch_size must be >= 1, got {batch_size}")
-        if int(epochs) < 1:
-            raise ValueError(f"epochs must be >= 1, got {epochs}")
-        if int(warmup_epochs) < 1:
-            raise ValueError(f"warmup_epochs must be >= 1, got {warmup_epochs}")
+        for name, value in (("latent_dim", latent_dim), ("batch_size", batch_size), ("epochs", epochs),
+                            ("warmup_epochs", warmup_epochs), ("hidden_dim", hidden_dim)):  # fmt: skip
+            check_count(name, value)
+        if not (_is_real(beta) and beta >= 0):
+            raise ValueError(f"beta must be a finite number >= 0, got {beta!r}")
+        if not (_is_real(learning_rate) and learning_rate > 0):
+            raise ValueError(f"learning_rate must be a finite number > 0, got {learning_rate!r}")
         if recon_loss not in RECON_LOSSES:
             raise ValueError(f"recon_loss must be one of {RECON_LOSSES}, got {recon_loss!r}")
+        channels = tuple(channels)
+        if len(channels) != 2:
+            raise ValueError(f"channels must be two ints (the two conv layers), got {channels!r}")
+        for value in channels:
+            check_count("channels", value)
         self.latent_dim = int(latent_dim)
         self.beta = float(beta)
         self.learning_rate = float(learning_rate)
@@ -88,7 +107,7 @@ class VAEClusterer(ABC):
         self.epochs = int(epochs)
         self.warmup_epochs = int(warmup_epochs)
         self.recon_loss = recon_loss
-        self.channels = tuple(channels)
+        self.channels = (int(channels[0]), int(channels[1]))
         self.hidden_dim = int(hidden_dim)
         self.seed = seed
         self.device = get_device(device)
@@ -186,15 +205,16 @@ class VAEClusterer(ABC):
             sums["kl"] += kl.mean().item() * b
         t_vae = time.perf_counter() - t0
         self.n_epochs_ += 1
-        z_epoch = th.cat(z_buffer).cpu().numpy().astype(np.float64)
-        self._end_of_epoch(z_epoch, th.cat(mu_buffer).cpu().numpy().astype(np.float64))
-        t_prior = time.perf_counter() - t0 - t_vae
         stats = {k: v / n for k, v in sums.items()}
-        stats.update(epoch=self.n_epochs_, n_clusters=self.n_clusters_, time_vae=t_vae, time_prior=t_prior)
+        # checked before the prior update, which would otherwise fail on NaN latents with a message about its input
         if not np.isfinite(stats["loss"]):
             raise FloatingPointError(
                 f"{self.method_name}: the loss became {stats['loss']} in epoch {self.n_epochs_}; lower learning_rate or beta"
             )
+        z_epoch = th.cat(z_buffer).cpu().numpy().astype(np.float64)
+        self._end_of_epoch(z_epoch, th.cat(mu_buffer).cpu().numpy().astype(np.float64))
+        t_prior = time.perf_counter() - t0 - t_vae
+        stats.update(epoch=self.n_epochs_, n_clusters=self.n_clusters_, time_vae=t_vae, time_prior=t_prior)
         self.history_.append(stats)
         if self.verbose:
             print(
@@ -212,9 +232,7 @@ class VAEClusterer(ABC):
         :param epochs: number of epochs
         :return: self
         """
-        epochs = self.epochs if epochs is None else int(epochs)
-        if epochs < 1:
-            raise ValueError(f"epochs must be >= 1, got {epochs}")
+        epochs = self.epochs if epochs is None else check_count("epochs", epochs)
         arr = check_images(X, self.image_shape_)
         for _ in range(epochs):
             self.train_epoch(arr)
@@ -247,6 +265,11 @@ class VAEClusterer(ABC):
         return self._assign(self.transform(X))
 
     def fit_predict(self, X: np.ndarray | ImageDataset, y: Any = None) -> np.ndarray:
+        """
+        :param X: images in [0, 1]
+        :param y: ignored (unsupervised)
+        :return: (N,) cluster of each image after :meth:`fit`
+        """
         return self.fit(X).predict(X)
 
     @th.no_grad()
@@ -285,8 +308,7 @@ class VAEClusterer(ABC):
         :return: dict cluster -> (n_per_cluster, 1, H, W) images
         """
         self._check_fitted()
-        if n_per_cluster < 1:
-            raise ValueError(f"n_per_cluster must be >= 1, got {n_per_cluster}")
+        check_count("n_per_cluster", n_per_cluster)
         weights, means, variances = self.cluster_distributions()
         k = means.shape[0]
         if clusters is None:

@@ -20,7 +20,7 @@ import numpy as np
 import torch as th
 from sklearn.mixture import GaussianMixture
 
-from sb3_melts.deep_clustering.base import VAEClusterer
+from sb3_melts.deep_clustering.base import VAEClusterer, check_count
 from sb3_melts.task_inference.priors import kl_diag_gaussians, kl_standard_normal
 
 
@@ -44,9 +44,7 @@ class GaussVAE(VAEClusterer):
 
     def __init__(self, n_clusters: int = 10, gmm_kwargs: dict[str, Any] | None = None, **kwargs: Any) -> None:
         super().__init__(**kwargs)
-        if int(n_clusters) < 1:
-            raise ValueError(f"n_clusters must be >= 1, got {n_clusters}")
-        self.n_clusters = int(n_clusters)
+        self.n_clusters = check_count("n_clusters", n_clusters)
         self.gmm_kwargs = dict(gmm_kwargs or {})
         self.gmm_: GaussianMixture | None = None
         self.method_name = "gauss-vae" if self.n_clusters == 1 else f"vae+gmm{self.n_clusters}"
@@ -85,9 +83,7 @@ class GMVAE(VAEClusterer):
 
     def __init__(self, n_components: int = 10, **kwargs: Any) -> None:
         super().__init__(**kwargs)
-        if int(n_components) < 1:
-            raise ValueError(f"n_components must be >= 1, got {n_components}")
-        self.n_components = int(n_components)
+        self.n_components = check_count("n_components", n_components)
         self.method_name = f"gmvae{self.n_components}"
         self._initialised = False
 

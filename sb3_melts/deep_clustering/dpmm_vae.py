@@ -8,6 +8,7 @@ import numpy as np
 import torch as th
 
 from sb3_melts.deep_clustering.base import VAEClusterer
+from sb3_melts.dpmm import DPMM
 from sb3_melts.task_inference.priors import DPMMPrior
 
 
@@ -46,6 +47,7 @@ class DPMMVAE(VAEClusterer):
             raise ValueError(f"kl_assignment must be 'soft' or 'hard', got {kl_assignment!r}")
         self.kl_assignment = kl_assignment
         self.dpmm_kwargs = {**DEFAULT_DPMM_KWARGS, **(dpmm_kwargs or {})}
+        DPMM(**self.dpmm_kwargs)  # a bad DPMM setting fails here, not after the warm-up epochs
         self.prior_: DPMMPrior | None = None
 
     def _build_prior(self) -> None:
