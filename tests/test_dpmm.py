@@ -1,5 +1,6 @@
 """Behaviour of sb3_melts.dpmm.DPMM: structure recovery, monotone ELBO, moves, warm starts, persistence, bad input."""
 
+import copy
 import warnings
 
 import numpy as np
@@ -194,12 +195,45 @@ def test_state_dict_round_trip_gives_identical_outputs(fitted5):
         np.testing.assert_array_equal(getattr(restored, attr), getattr(model, attr))
     assert restored.n_components_ == model.n_components_ and restored.elbo_ == model.elbo_
     assert restored.get_params() == model.get_params()
-    # continuing to fit gives the same result, random draws included
+    # continuing to fit gives the same result as the original model continuing, random draws included
     X2, _ = blobs(120, CENTERS5, seed=11)
     a = DPMM().load_state_dict(sd).fit(X2)
-    b = DPMM().load_state_dict(sd).fit(X2)
-    np.testing.assert_array_equal(a.means_, b.means_)
-    np.testing.assert_array_equal(a.elbo_trace_, b.elbo_trace_)
+    original = copy.deepcopy(model).fit(X2)
+    np.testing.assert_array_equal(a.means_, original.means_)
+    np.testing.assert_array_equal(a.elbo_trace_, original.elbo_trace_)
+
+
+def test_state_dict_saves_to_npz_without_pickle(fitted5, tmp_path):
+    model, X, _ = fitted5
+    for estimator in (model, DPMM(nu0=6.0, random_state=np.random.default_rng(5)).fit(X)):
+        np.savez(tmp_path / "dpmm.npz", **estimator.state_dict())
+        with np.load(tmp_path / "dpmm.npz", allow_pickle=False) as archive:
+            restored = DPMM().load_state_dict(dict(archive))
+        assert restored.get_params()["nu0"] == estimator.nu0
+        np.testing.assert_array_equal(restored.predict_proba(X), estimator.predict_proba(X))
+        X2, _ = blobs(60, CENTERS5, seed=4)
+        np.testing.assert_array_equal(restored.fit(X2).elbo_trace_, copy.deepcopy(estimator).fit(X2).elbo_trace_)
+
+
+def test_scikit_learn_clone_pipeline_and_grid_search(fitted5):
+    from sklearn.base import clone
+    from sklearn.exceptions import NotFittedError
+    from sklearn.model_selection import GridSearchCV
+    from sklearn.pipeline import make_pipeline
+    from sklearn.preprocessing import StandardScaler
+    from sklearn.utils.validation import check_is_fitted
+
+    model, X, y = fitted5
+    copy_ = clone(model)
+    assert copy_.get_params() == model.get_params() and not hasattr(copy_, "n_components_")
+    with pytest.raises(NotFittedError):
+        check_is_fitted(copy_)
+    check_is_fitted(model)
+    labels = make_pipeline(StandardScaler(), DPMM(random_state=0)).fit_predict(X, y)
+    assert adjusted_rand_score(y, labels) > 0.99
+    np.testing.assert_array_equal(DPMM(random_state=0).fit_predict(X), model.predict(X))
+    search = GridSearchCV(DPMM(random_state=0), {"sF": [0.1, 1.0]}, cv=2).fit(X)
+    assert search.best_estimator_.n_components_ == 5
 
 
 def test_reproducible_with_random_state():
@@ -241,6 +275,8 @@ def test_wrong_shapes_raise(fitted5):
         DPMM().fit(np.zeros((0, 3)))
     with pytest.raises(ValueError, match="numeric"):
         DPMM().fit([["a", "b"]])
+    with pytest.raises(ValueError, match="X is complex"):
+        DPMM().fit(np.ones((10, 2)) + 1j)
     with pytest.raises(ValueError, match="has 2 features, but this DPMM was fitted with 3"):
         model.predict(np.zeros((4, 2)))
     warm = DPMM(random_state=0).fit(blobs(30, CENTERS5)[0])
@@ -294,9 +330,11 @@ def test_fewer_points_than_batches_single_point_and_identical_points():
 def test_invalid_hyperparameters_raise(kwargs, match):
     with pytest.raises(ValueError, match=match):
         DPMM(**kwargs)
-    model = DPMM()
+    model = DPMM(sF=0.5)
     with pytest.raises(ValueError, match=match):
-        model.set_params(**kwargs)
+        model.set_params(merge_tol=0.5, **kwargs)
+    # a rejected set_params leaves every parameter as it was, so the estimator stays usable
+    assert model.get_params() == DPMM(sF=0.5).get_params()
 
 
 def test_set_params_rejects_unknown_names():

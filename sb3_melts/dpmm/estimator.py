@@ -72,6 +72,17 @@ _PARAM_CHECKS: dict[str, tuple[Callable[[Any], bool], str]] = {
 }
 
 
+def _split_uint128(value: int) -> np.ndarray:
+    return np.array([int(value) >> 64, int(value) & 0xFFFFFFFFFFFFFFFF], dtype=np.uint64)
+
+
+def _join_uint128(value: Any) -> int:
+    if isinstance(value, numbers.Integral):  # state dicts written before the split into two uint64
+        return int(value)
+    high, low = (int(v) for v in np.asarray(value, dtype=np.uint64).reshape(2))
+    return (high << 64) | low
+
+
 class DPMM:
     """
     Dirichlet process mixture of diagonal Gaussians fitted by memoized online variational Bayes with birth, merge
@@ -183,11 +194,18 @@ class DPMM:
 
     def set_params(self, **params: Any) -> DPMM:
         """Set constructor parameters (scikit-learn convention); they are validated."""
-        for name, value in params.items():
+        for name in params:
             if name not in self._PARAM_NAMES:
                 raise ValueError(f"Invalid parameter {name!r} for DPMM; valid parameters: {', '.join(self._PARAM_NAMES)}")
+        old = {name: getattr(self, name) for name in params}
+        for name, value in params.items():
             setattr(self, name, value)
-        self._check_params()
+        try:
+            self._check_params()
+        except ValueError:
+            for name, value in old.items():  # an invalid value must not stay behind in a usable estimator
+                setattr(self, name, value)
+            raise
         return self
 
     def _check_params(self) -> None:
@@ -219,6 +237,8 @@ class DPMM:
     # input validation
     # ----------------------------------------------------------------------------------------------------------------
     def _validate_X(self, X: Any, fitting: bool) -> np.ndarray:
+        if np.iscomplexobj(X):
+            raise ValueError("X is complex; a DPMM of real Gaussians needs real-valued data (split real and imaginary parts)")
         try:
             X = np.asarray(X, dtype=np.float64)
         except (TypeError, ValueError) as exc:
@@ -243,6 +263,16 @@ class DPMM:
             )
         return X
 
+    def __sklearn_is_fitted__(self) -> bool:
+        return self._post is not None
+
+    def __sklearn_tags__(self) -> Any:
+        # scikit-learn asks for these in Pipeline, GridSearchCV and check_is_fitted; it is loaded by then, so
+        # importing it here costs nothing and keeps `import sb3_melts.dpmm` free of scikit-learn
+        from sklearn.utils import Tags, TargetTags
+
+        return Tags(estimator_type="clusterer", target_tags=TargetTags(required=False), non_deterministic=self.random_state is None)
+
     def _check_fitted(self) -> Posterior:
         if self._post is None:
             raise RuntimeError("This DPMM instance is not fitted yet; call fit(X) before using this method")
@@ -251,7 +281,7 @@ class DPMM:
     # ----------------------------------------------------------------------------------------------------------------
     # fitting
     # ----------------------------------------------------------------------------------------------------------------
-    def fit(self, X: np.ndarray) -> DPMM:
+    def fit(self, X: np.ndarray, y: Any = None) -> DPMM:
         """
         Fit on X (n_samples, n_features) for ``n_laps`` memoized laps.
 
@@ -261,6 +291,7 @@ class DPMM:
         cluster. The prior stays the one of the first fit.
 
         :param X: data, shape (n_samples, n_features)
+        :param y: ignored (unsupervised); accepted for scikit-learn pipelines
         :return: self
         """
         self._check_params()
@@ -270,7 +301,17 @@ class DPMM:
         self._run(X, laps)
         return self
 
-    def partial_fit(self, X: np.ndarray) -> DPMM:
+    def fit_predict(self, X: np.ndarray, y: Any = None) -> np.ndarray:
+        """
+        :meth:`fit` then :meth:`predict` on the same data (scikit-learn's ``ClusterMixin``).
+
+        :param X: data, shape (n_samples, n_features)
+        :param y: ignored
+        :return: shape (n_samples,), cluster ids
+        """
+        return self.fit(X).predict(X)
+
+    def partial_fit(self, X: np.ndarray, y: Any = None) -> DPMM:
         """
         One warm-started lap over X with births and merges both allowed (a cold start on the first call).
 
@@ -278,6 +319,7 @@ class DPMM:
         at one lap per chunk.
 
         :param X: data, shape (n_samples, n_features); on a fitted model it must have ``n_features_in_`` features
+        :param y: ignored
         :return: self
         """
         self._check_params()
@@ -433,8 +475,8 @@ class DPMM:
         top = np.max(log_p, axis=1, keepdims=True)
         return (top + np.log(np.sum(np.exp(log_p - top), axis=1, keepdims=True)))[:, 0]
 
-    def score(self, X: np.ndarray) -> float:
-        """Mean log-density per point (scikit-learn convention)."""
+    def score(self, X: np.ndarray, y: Any = None) -> float:
+        """Mean log-density per point (scikit-learn convention; ``y`` is ignored)."""
         return float(np.mean(self.score_samples(X)))
 
     def elbo_terms(self) -> dict[str, float]:
@@ -457,8 +499,10 @@ class DPMM:
         assert self._prior is not None and self._stats is not None and self._uids is not None
         del post
         state: dict[str, Any] = {f"param_{k}": v for k, v in self.get_params().items() if k != "random_state"}
+        # None and 128-bit ints would become object arrays in np.savez (unloadable without pickle): NaN / -1 / uint64s
+        state["param_nu0"] = np.nan if self.nu0 is None else self.nu0
         rs = self.random_state
-        state["param_random_state"] = rs if isinstance(rs, numbers.Integral) else -1
+        state["param_random_state"] = int(rs) if isinstance(rs, numbers.Integral) else -1
         state.update(
             n_features_in=int(self.n_features_in_),
             prior_nu=float(self._prior.nu),
@@ -478,8 +522,8 @@ class DPMM:
         rng_state = self._get_rng().bit_generator.state
         if rng_state.get("bit_generator") == "PCG64":
             state.update(
-                rng_state=int(rng_state["state"]["state"]),
-                rng_inc=int(rng_state["state"]["inc"]),
+                rng_state=_split_uint128(rng_state["state"]["state"]),
+                rng_inc=_split_uint128(rng_state["state"]["inc"]),
                 rng_has_uint32=int(rng_state["has_uint32"]),
                 rng_uinteger=int(rng_state["uinteger"]),
             )
@@ -492,6 +536,8 @@ class DPMM:
         :param state: the dict
         :return: self
         """
+        # 0-d arrays come back from np.load(...) of a saved state dict
+        state = {k: v.item() if isinstance(v, np.ndarray) and v.ndim == 0 else v for k, v in state.items()}
         required = ("n_features_in", "prior_nu", "prior_kappa", "prior_m", "prior_beta", "counts", "sum_x", "sum_xx",
                     "entropy", "uids")  # fmt: skip
         missing = [k for k in required if k not in state]
@@ -502,6 +548,8 @@ class DPMM:
         for k, v in params.items():
             if k in self._PARAM_NAMES:
                 v = v.item() if isinstance(v, np.generic) else v
+                if k == "nu0" and v is not None and np.isnan(v):
+                    v = None
                 setattr(self, k, v)
         if rs is not None and int(rs) >= 0:
             self.random_state = int(rs)
@@ -531,7 +579,7 @@ class DPMM:
         if "rng_state" in state:
             self._rng.bit_generator.state = {
                 "bit_generator": "PCG64",
-                "state": {"state": int(state["rng_state"]), "inc": int(state["rng_inc"])},
+                "state": {"state": _join_uint128(state["rng_state"]), "inc": _join_uint128(state["rng_inc"])},
                 "has_uint32": int(state["rng_has_uint32"]),
                 "uinteger": int(state["rng_uinteger"]),
             }
