@@ -58,6 +58,26 @@ def test_bad_shapes_and_names():
         make_prior("vamp", 2)
     with pytest.raises(ValueError, match="kl_assignment"):
         make_prior("dpmm", 2, kl_assignment="medium")
+    with pytest.raises(ValueError, match="kl_assignment"):
+        make_prior("gauss", 2, kl_assignment="medium")
+    for bad in (2.5, "2", True):
+        with pytest.raises(ValueError, match=rf"latent_dim must be an int >= 1, got {bad!r}"):
+            GaussianPrior(bad)
+
+
+def test_kl_rejects_latents_that_would_broadcast_silently():
+    z = np.concatenate([np.full((20, 2), -3.0), np.full((20, 2), 3.0)]) + np.random.default_rng(0).normal(0, 0.3, (40, 2))
+    fitted = DPMMPrior(2, seed=0).fit(z)
+    mu = th.zeros(4, 2)
+    for prior in (GaussianPrior(2), DPMMPrior(2), fitted):
+        with pytest.raises(ValueError, match=r"logvar must have the shape of mu \(4, 2\), got \(4, 1\)"):
+            prior.kl(mu, th.zeros(4, 1))
+    with pytest.raises(ValueError, match=r"z must have the shape of mu \(4, 2\), got \(1, 2\)"):
+        fitted.kl(mu, th.zeros(4, 2), z=th.zeros(1, 2))
+    with pytest.raises(ValueError, match=r"The latents contain NaN or infinity \(2 values\); the encoder has diverged"):
+        fitted.kl(mu, th.zeros(4, 2), z=th.tensor([[0.0, float("nan")], [0.0, 0.0], [float("inf"), 0.0], [0.0, 0.0]]))
+    with pytest.raises(ValueError, match="encoder has diverged"):
+        DPMMPrior(2).fit(np.full((10, 2), np.nan))
 
 
 class _FittedMixture:

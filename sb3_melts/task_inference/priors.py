@@ -12,6 +12,7 @@ Two priors share one interface, so the algorithm never branches on which one it 
 
 from __future__ import annotations
 
+import numbers
 from typing import Any, Literal
 
 import numpy as np
@@ -71,8 +72,8 @@ class GaussianPrior:
     name = "gauss"
 
     def __init__(self, latent_dim: int) -> None:
-        if int(latent_dim) < 1:
-            raise ValueError(f"latent_dim must be >= 1, got {latent_dim}")
+        if isinstance(latent_dim, bool) or not isinstance(latent_dim, numbers.Integral) or latent_dim < 1:
+            raise ValueError(f"latent_dim must be an int >= 1, got {latent_dim!r}")
         self.latent_dim = int(latent_dim)
 
     @property
@@ -94,7 +95,7 @@ class GaussianPrior:
         :param z: unused (kept for the shared interface)
         :return: (B,) KL divergences
         """
-        self._check_latents(mu)
+        self._check_latents(mu, logvar)
         return kl_standard_normal(mu, logvar)
 
     def fit(self, z: np.ndarray) -> GaussianPrior:
@@ -114,9 +115,14 @@ class GaussianPrior:
         self.latent_dim = int(state["latent_dim"])
         return self
 
-    def _check_latents(self, mu: th.Tensor) -> None:
+    def _check_latents(self, mu: th.Tensor, logvar: th.Tensor, z: th.Tensor | None = None) -> None:
         if mu.dim() != 2 or mu.shape[1] != self.latent_dim:
             raise ValueError(f"Expected latents of shape (B, {self.latent_dim}), got {tuple(mu.shape)}")
+        # without these checks a (B, 1) logvar or a (1, D) z would broadcast into a wrong KL without an error
+        if tuple(logvar.shape) != tuple(mu.shape):
+            raise ValueError(f"logvar must have the shape of mu {tuple(mu.shape)}, got {tuple(logvar.shape)}")
+        if z is not None and tuple(z.shape) != tuple(mu.shape):
+            raise ValueError(f"z must have the shape of mu {tuple(mu.shape)}, got {tuple(z.shape)}")
 
 
 class DPMMPrior(GaussianPrior):
@@ -209,7 +215,7 @@ class DPMMPrior(GaussianPrior):
         :param z: (B, D) sampled latents on which the responsibilities are computed; the means if ``None``
         :return: (B,) KL divergences
         """
-        self._check_latents(mu)
+        self._check_latents(mu, logvar, z)
         if not self._fitted:
             return kl_standard_normal(mu, logvar)
         resp = th.as_tensor(self.responsibilities(mu if z is None else z), dtype=mu.dtype, device=mu.device)
@@ -259,6 +265,8 @@ def make_prior(
     :param seed: seed of the DPMM's random draws
     :return: the prior
     """
+    if kl_assignment not in KL_ASSIGNMENTS:
+        raise ValueError(f"kl_assignment must be one of {KL_ASSIGNMENTS}, got {kl_assignment!r}")
     if name == "gauss":
         if dpmm_kwargs:
             raise ValueError("dpmm_kwargs were given but prior='gauss' has no DPMM; use prior='dpmm'")
@@ -271,4 +279,8 @@ def make_prior(
 def _to_numpy(z: np.ndarray | th.Tensor) -> np.ndarray:
     if isinstance(z, th.Tensor):
         z = z.detach().cpu().numpy()
-    return np.asarray(z, dtype=np.float64)
+    z = np.asarray(z, dtype=np.float64)
+    if not np.all(np.isfinite(z)):
+        # named here: the DPMM's own message speaks of an input X the user of an RL algorithm never passed
+        raise ValueError(f"The latents contain NaN or infinity ({int(np.sum(~np.isfinite(z)))} values); the encoder has diverged")
+    return z
