@@ -27,9 +27,36 @@ def velocity_base_task(target_range: tuple[float, float]) -> BaseTask:
 
 
 class _TargetVelocityMixin(MujocoTaskMixin):
-    """Shared step of the planar target-velocity suites; the gymnasium class provides ``is_healthy`` and ``_get_obs``."""
+    """
+    Constructor and step of the planar target-velocity suites; put before the gymnasium class (``HopperEnv``,
+    ``Walker2dEnv``) in the bases, which provides ``is_healthy`` and ``_get_obs``.
+    """
 
-    def _setup_velocity_suite(self) -> None:
+    def __init__(
+        self,
+        split: str = "train",
+        task_seed: int = 0,
+        n_train: int = 100,
+        n_test: int = 30,
+        target_range: tuple[float, float] = (0.0, 2.0),
+        reward_mode: str = "reference",
+        **kwargs: Any,
+    ) -> None:
+        check_reward_mode(reward_mode, ("reference",))
+        self._init_task_api(TaskSet((velocity_base_task(target_range),), n_train, n_test, task_seed), split)
+        # the next __init__ in the MRO is the gymnasium env's (the task mixins have none)
+        super().__init__(exclude_current_positions_from_observation=True, **kwargs)  # type: ignore[call-arg]
+        # the gymnasium class recorded its own constructor args for pickling; record ours
+        utils.EzPickle.__init__(
+            self,
+            split=split,
+            task_seed=task_seed,
+            n_train=n_train,
+            n_test=n_test,
+            target_range=target_range,
+            reward_mode=reward_mode,
+            **kwargs,
+        )
         obs_dim = self.data.qpos.size - 1 + self.data.qvel.size
         self.observation_space = Box(low=-np.inf, high=np.inf, shape=(obs_dim,), dtype=np.float32)
         self._dt = self.dt
@@ -113,31 +140,6 @@ class MeltsHopperVelEnv(_TargetVelocityMixin, HopperEnv):
         + _COMMON_DOC
     )
 
-    def __init__(
-        self,
-        split: str = "train",
-        task_seed: int = 0,
-        n_train: int = 100,
-        n_test: int = 30,
-        target_range: tuple[float, float] = (0.0, 2.0),
-        reward_mode: str = "reference",
-        **kwargs: Any,
-    ) -> None:
-        check_reward_mode(reward_mode, ("reference",))
-        self._init_task_api(TaskSet((velocity_base_task(target_range),), n_train, n_test, task_seed), split)
-        HopperEnv.__init__(self, exclude_current_positions_from_observation=True, **kwargs)
-        utils.EzPickle.__init__(
-            self,
-            split=split,
-            task_seed=task_seed,
-            n_train=n_train,
-            n_test=n_test,
-            target_range=target_range,
-            reward_mode=reward_mode,
-            **kwargs,
-        )
-        self._setup_velocity_suite()
-
 
 class MeltsWalkerVelEnv(_TargetVelocityMixin, Walker2dEnv):
     __doc__ = (
@@ -153,28 +155,3 @@ class MeltsWalkerVelEnv(_TargetVelocityMixin, Walker2dEnv):
     """
         + _COMMON_DOC
     )
-
-    def __init__(
-        self,
-        split: str = "train",
-        task_seed: int = 0,
-        n_train: int = 100,
-        n_test: int = 30,
-        target_range: tuple[float, float] = (0.0, 2.0),
-        reward_mode: str = "reference",
-        **kwargs: Any,
-    ) -> None:
-        check_reward_mode(reward_mode, ("reference",))
-        self._init_task_api(TaskSet((velocity_base_task(target_range),), n_train, n_test, task_seed), split)
-        Walker2dEnv.__init__(self, exclude_current_positions_from_observation=True, **kwargs)
-        utils.EzPickle.__init__(
-            self,
-            split=split,
-            task_seed=task_seed,
-            n_train=n_train,
-            n_test=n_test,
-            target_range=target_range,
-            reward_mode=reward_mode,
-            **kwargs,
-        )
-        self._setup_velocity_suite()
