@@ -291,15 +291,28 @@ def test_ant_split_uses_the_four_axis_directions():
     "env_id", ["MeltsCheetah8-v0", "MeltsAntGoalVel-v0", "MeltsHopperVel-v0", "MeltsPointNS-v0", "MeltsCheetah4Seq-v0"]
 )
 def test_pickle_and_deepcopy_rebuild_an_equivalent_env(env_id):
-    env = gym.make(env_id, task_seed=3)
-    obs, info = env.reset(seed=5)
+    kwargs = {"switch_every": 2} if env_id.endswith("NS-v0") else {}
+    env = gym.make(env_id, task_seed=3, **kwargs)
+    action = np.full(env.action_space.shape, 0.3, np.float32)
+
+    def rollout(e):
+        obs, info = e.reset(seed=5)
+        steps = [e.step(action) for _ in range(5)]  # rewards, task switches and dynamics must carry over too
+        return obs, info, [(o, r, i["task"], i.get("task_switched")) for o, r, _, _, i in steps]
+
+    obs, info, steps = rollout(env)
     for clone in (pickle.loads(pickle.dumps(env)), copy.deepcopy(env)):
         assert clone.unwrapped.tasks("train") == env.unwrapped.tasks("train")
         assert clone.unwrapped.tasks("test") == env.unwrapped.tasks("test")
-        clone_obs, clone_info = clone.reset(seed=5)
+        clone_obs, clone_info, clone_steps = rollout(clone)
         np.testing.assert_array_equal(clone_obs, obs)
         assert clone_info["task"] == info["task"]
+        for (o, r, task, switched), (co, cr, ctask, cswitched) in zip(steps, clone_steps, strict=True):
+            np.testing.assert_array_equal(co, o)
+            assert (cr, ctask, cswitched) == (r, task, switched)
         clone.close()
+    if kwargs:
+        assert any(s[3] for s in steps)
 
 
 def test_subproc_vec_env_with_two_envs():
