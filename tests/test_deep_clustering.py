@@ -163,6 +163,27 @@ def test_divergence_is_named_before_the_prior_sees_nan_latents(method, data):
         model.fit(images[:48], epochs=2)
 
 
+def test_get_params_clone_and_set_params(data):
+    from sklearn.base import clone
+
+    images, _ = data
+    model = DPMMVAE(kl_assignment="hard", dpmm_kwargs={"gamma0": 2.0}, seed=1, epochs=2, warmup_epochs=1, **SMALL)
+    copy_ = clone(model)
+    assert copy_.get_params() == model.get_params() and copy_.get_params()["dpmm_kwargs"] == {"gamma0": 2.0}
+    assert copy_.dpmm_kwargs == {"sF": 0.3, "gamma0": 2.0} and copy_.kl_assignment == "hard"
+    model.fit(images)
+    np.testing.assert_array_equal(copy_.fit(images).transform(images), model.transform(images))
+    gmvae = GMVAE(**SMALL).set_params(n_components=7, beta=0.1)
+    assert (gmvae.n_components, gmvae.beta, gmvae.method_name, gmvae.latent_dim) == (7, 0.1, "gmvae7", 4)
+    with pytest.raises(ValueError, match=r"Invalid parameter\(s\) \['n_clusters'\] for GMVAE"):
+        gmvae.set_params(n_clusters=3)
+    with pytest.raises(ValueError, match="beta must be"):
+        gmvae.set_params(beta=-1.0)
+    assert gmvae.get_params()["beta"] == 0.1 and gmvae.beta == 0.1
+    with pytest.raises(RuntimeError, match="is trained"):
+        model.set_params(beta=0.1)
+
+
 def test_bad_dpmm_settings_and_counts_fail_in_the_constructor():
     with pytest.raises(ValueError, match="gamma0 must be a positive finite number, got -1"):
         DPMMVAE(dpmm_kwargs={"gamma0": -1})

@@ -86,6 +86,12 @@ class VAEClusterer(ABC):
         device: th.device | str = "auto",
         verbose: int = 0,
     ) -> None:
+        # the arguments as given, for get_params / sklearn.base.clone (the attributes below are converted)
+        self._params: dict[str, Any] = {
+            "latent_dim": latent_dim, "beta": beta, "learning_rate": learning_rate, "batch_size": batch_size,
+            "epochs": epochs, "warmup_epochs": warmup_epochs, "recon_loss": recon_loss, "channels": channels,
+            "hidden_dim": hidden_dim, "seed": seed, "device": device, "verbose": verbose,
+        }  # fmt: skip
         for name, value in (("latent_dim", latent_dim), ("batch_size", batch_size), ("epochs", epochs),
                             ("warmup_epochs", warmup_epochs), ("hidden_dim", hidden_dim)):  # fmt: skip
             check_count(name, value)
@@ -116,6 +122,29 @@ class VAEClusterer(ABC):
         self.image_shape_: tuple[int, int, int] | None = None
         self.history_: list[dict[str, float]] = []
         self.n_epochs_ = 0
+
+    def get_params(self, deep: bool = True) -> dict[str, Any]:
+        """
+        :param deep: ignored (no nested estimators); scikit-learn signature
+        :return: the constructor arguments as given, so that ``sklearn.base.clone`` builds an untrained copy
+        """
+        return dict(self._params)
+
+    def set_params(self, **params: Any) -> VAEClusterer:
+        """
+        Change constructor arguments of an untrained model (validated as in the constructor).
+
+        :param params: constructor arguments
+        :return: self
+        """
+        unknown = sorted(set(params) - set(self._params))
+        if unknown:
+            raise ValueError(f"Invalid parameter(s) {unknown} for {type(self).__name__}; valid: {sorted(self._params)}")
+        if self.n_epochs_ > 0:
+            raise RuntimeError(f"This {type(self).__name__} is trained; set_params would discard it: build a new model")
+        fresh = type(self)(**{**self._params, **params})  # validated first, so a rejected value changes nothing
+        self.__dict__.update(fresh.__dict__)
+        return self
 
     # ------------------------------------------------------------------ hooks for the priors
     @abstractmethod

@@ -44,6 +44,7 @@ class GaussVAE(VAEClusterer):
 
     def __init__(self, n_clusters: int = 10, gmm_kwargs: dict[str, Any] | None = None, **kwargs: Any) -> None:
         super().__init__(**kwargs)
+        self._params.update(n_clusters=n_clusters, gmm_kwargs=gmm_kwargs)
         self.n_clusters = check_count("n_clusters", n_clusters)
         self.gmm_kwargs = dict(gmm_kwargs or {})
         self.gmm_: GaussianMixture | None = None
@@ -83,6 +84,7 @@ class GMVAE(VAEClusterer):
 
     def __init__(self, n_components: int = 10, **kwargs: Any) -> None:
         super().__init__(**kwargs)
+        self._params.update(n_components=n_components)
         self.n_components = check_count("n_components", n_components)
         self.method_name = f"gmvae{self.n_components}"
         self._initialised = False

@@ -43,6 +43,7 @@ class DPMMVAE(VAEClusterer):
         **kwargs: Any,
     ) -> None:
         super().__init__(**kwargs)
+        self._params.update(kl_assignment=kl_assignment, dpmm_kwargs=dpmm_kwargs)
         if kl_assignment not in ("soft", "hard"):
             raise ValueError(f"kl_assignment must be 'soft' or 'hard', got {kl_assignment!r}")
         self.kl_assignment = kl_assignment
