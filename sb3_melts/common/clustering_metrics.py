@@ -34,6 +34,12 @@ def _check_assignments(y_true: Any, y_pred: Any) -> tuple[np.ndarray, np.ndarray
     for name, arr in (("y_true", y_true), ("y_pred", y_pred)):
         if arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
             raise ValueError(f"{name} contains NaN or infinite values; labels must be finite")
+        if arr.dtype.kind == "O":
+            try:
+                np.unique(arr)  # labels are matched through their sorted unique values
+            except TypeError:
+                kinds = sorted({type(v).__name__ for v in arr.tolist()})
+                raise TypeError(f"{name} mixes label types that cannot be ordered ({', '.join(kinds)}); use one type") from None
     return y_true, y_pred
 
 
@@ -41,8 +47,8 @@ def contingency_matrix(y_true: Any, y_pred: Any) -> tuple[np.ndarray, np.ndarray
     """
     Counts of points per (cluster, class) pair.
 
-    :param y_true: (N,) class labels (any hashable values)
-    :param y_pred: (N,) cluster ids (any hashable values)
+    :param y_true: (N,) class labels (numbers or strings, one type)
+    :param y_pred: (N,) cluster ids (numbers or strings, one type)
     :return: ``(counts, clusters, classes)``: counts has shape (n_clusters, n_classes); clusters and classes are the
         sorted unique values that index its rows and columns
     """
