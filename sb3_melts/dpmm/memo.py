@@ -61,10 +61,6 @@ class MemoState:
     def batch(self, b: int) -> slice:
         return slice(int(self.bounds[b]), int(self.bounds[b + 1]))
 
-    def batch_of_rows(self, rows: np.ndarray) -> np.ndarray:
-        """Batch index of each (sorted or not) row index."""
-        return np.searchsorted(self.bounds, rows, side="right") - 1
-
     # ----------------------------------------------------------------------------------------------------------------
     def _store_batch_stats(self, b: int, r: np.ndarray, log_r: np.ndarray | None = None) -> None:
         sl = self.batch(b)
