@@ -344,8 +344,10 @@ def test_set_params_rejects_unknown_names():
 
 def test_max_components_caps_births():
     X, _ = blobs(100, CENTERS5, seed=13)
-    model = DPMM(max_components=3, random_state=0).fit(X)
-    assert model.n_components_ <= 3
+    # five well separated groups: births stop exactly at the cap (a K that never grew would pass a mere <=)
+    for cap in (3, 4):
+        assert DPMM(max_components=cap, random_state=0).fit(X).n_components_ == cap
+    assert DPMM(random_state=0).fit(X).n_components_ == 5
 
 
 def test_delete_removes_an_empty_and_a_redundant_component_exactly():

@@ -93,6 +93,9 @@ def test_reset_starts_a_fresh_task_after_switches():
         env.step(env.action_space.sample())
     _, info_b = env.reset(seed=9)
     assert info_a["task"] == info_b["task"] and info_b["task_switched"] is False
+    # the switch clock restarts with the episode (10 steps ago it was due every 2 steps)
+    flags = [env.step(env.action_space.sample())[4]["task_switched"] for _ in range(3)]
+    assert flags == [False, False, True]
 
 
 def _seq(**kwargs):
