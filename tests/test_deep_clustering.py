@@ -1,4 +1,5 @@
 import re
+from unittest import mock
 
 import numpy as np
 import pytest
@@ -105,6 +106,9 @@ def test_global_torch_rng_is_untouched(data):
     th.manual_seed(123)
     GaussVAE(n_clusters=2, seed=0, epochs=1, **SMALL).fit(images)
     assert th.equal(th.rand(3), expected)
+    # nor the CUDA generators (th.manual_seed would reseed them all, and fork_rng(devices=[]) would not restore them)
+    with mock.patch("torch.cuda.manual_seed_all", side_effect=AssertionError("a CUDA generator was reseeded")):
+        GaussVAE(n_clusters=2, seed=0, epochs=1, **SMALL).fit(images)
 
 
 def test_bad_input_gives_clear_errors(data):

@@ -180,7 +180,9 @@ class VAEClusterer(ABC):
         # Weights drawn from the user's seed without touching the global torch RNG.
         with th.random.fork_rng(devices=[]):
             if self.seed is not None:
-                th.manual_seed(self.seed)
+                # the CPU generator only (the weights are drawn on the CPU): th.manual_seed would also reseed every
+                # CUDA device, which fork_rng(devices=[]) does not restore
+                th.default_generator.manual_seed(self.seed)
             self.vae_ = ConvVAE(image_shape, self.latent_dim, self.channels, self.hidden_dim).to(self.device)  # type: ignore[arg-type]
         self.image_shape_ = image_shape
         self._generator = th.Generator(device=self.device)
