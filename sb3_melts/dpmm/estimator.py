@@ -237,12 +237,17 @@ class DPMM:
     # input validation
     # ----------------------------------------------------------------------------------------------------------------
     def _validate_X(self, X: Any, fitting: bool) -> np.ndarray:
+        not_numeric = "X must be a numeric array of shape (n_samples, n_features): {}"
+        try:
+            X = np.asarray(X)
+        except (TypeError, ValueError, RuntimeError) as exc:  # RuntimeError: a torch tensor that requires grad
+            raise ValueError(not_numeric.format(exc)) from None
         if np.iscomplexobj(X):
             raise ValueError("X is complex; a DPMM of real Gaussians needs real-valued data (split real and imaginary parts)")
         try:
-            X = np.asarray(X, dtype=np.float64)
+            X = X.astype(np.float64, copy=False)
         except (TypeError, ValueError) as exc:
-            raise ValueError(f"X must be a numeric array of shape (n_samples, n_features): {exc}") from None
+            raise ValueError(not_numeric.format(exc)) from None
         if X.ndim != 2:
             hint = " (use X.reshape(-1, 1) for one feature or X.reshape(1, -1) for one sample)" if X.ndim == 1 else ""
             raise ValueError(f"X must be 2-D of shape (n_samples, n_features), got shape {X.shape}{hint}")
