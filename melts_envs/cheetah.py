@@ -297,7 +297,9 @@ class MeltsCheetahSeqEnv(MeltsCheetahEnv):
         return [t for t in self.task_set.tasks(check_split(self._split)) if t.base_task_id == phase]
 
     def sample_task(self, split: str | None = None, exclude: Task | None = None) -> Task:
-        """Draw uniformly from the current phase's tasks with ``np_random`` (``split`` is accepted for API parity)."""
+        """Draw uniformly from the current phase's tasks with ``np_random`` (train = test here; ``split`` is checked)."""
+        if split is not None:
+            check_split(split)
         candidates = self.phase_tasks()
         if exclude is not None and len(candidates) > 1:
             candidates = [t for t in candidates if t != exclude]

@@ -160,6 +160,11 @@ def test_sequential_bad_arguments():
         _seq(base_tasks=["jump"])
     with pytest.raises(ValueError, match=r"phase must be in 0\.\.3"):
         _seq().phase_tasks(4)
+    env = _seq()
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"Unknown split 'val'; valid splits: \['train', 'test'\]"):
+        env.sample_task("val")  # as on every other suite
+    assert env.sample_task("test") in env.phase_tasks()
 
 
 def test_every_suite_switches_under_the_wrapper():
