@@ -163,7 +163,8 @@ def test_bad_constructor_arguments_fail_at_once_with_the_valid_range(kwargs, mat
 def test_divergence_is_named_before_the_prior_sees_nan_latents(method, data):
     images, _ = data
     model = make_model(method, seed=0, warmup_epochs=1, **{**SMALL, "learning_rate": 1e12})
-    with pytest.raises(FloatingPointError, match=rf"{re.escape(method)}: the loss became nan in epoch 1; lower learning_rate or beta"):
+    message = rf"{re.escape(method)}: the loss became nan in epoch 1; lower learning_rate or beta"
+    with pytest.raises(FloatingPointError, match=message):
         model.fit(images[:48], epochs=2)
 
 
@@ -193,7 +194,7 @@ def test_bad_dpmm_settings_and_counts_fail_in_the_constructor():
         DPMMVAE(dpmm_kwargs={"gamma0": -1})
     with pytest.raises(ValueError, match="n_clusters must be an int >= 1, got 0"):
         GaussVAE(n_clusters=0)
-    with pytest.raises(ValueError, match="n_components must be an int >= 1, got 2.5"):
+    with pytest.raises(ValueError, match=r"n_components must be an int >= 1, got 2\.5"):
         GMVAE(n_components=2.5)
 
 

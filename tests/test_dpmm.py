@@ -279,7 +279,7 @@ def test_wrong_shapes_raise(fitted5):
         DPMM().fit(np.ones((10, 2)) + 1j)
     import torch as th
 
-    with pytest.raises(ValueError, match="numeric array.*requires grad"):
+    with pytest.raises(ValueError, match=r"numeric array.*requires grad"):
         DPMM().fit(th.ones(10, 2, requires_grad=True))
     assert DPMM(random_state=0).fit(th.ones(10, 2)).n_components_ == 1  # a plain CPU tensor is fine
     with pytest.raises(ValueError, match="has 2 features, but this DPMM was fitted with 3"):

@@ -39,7 +39,9 @@ def _check_assignments(y_true: Any, y_pred: Any) -> tuple[np.ndarray, np.ndarray
                 np.unique(arr)  # labels are matched through their sorted unique values
             except TypeError:
                 kinds = sorted({type(v).__name__ for v in arr.tolist()})
-                raise TypeError(f"{name} mixes label types that cannot be ordered ({', '.join(kinds)}); use one type") from None
+                raise TypeError(
+                    f"{name} mixes label types that cannot be ordered ({', '.join(kinds)}); use one type"
+                ) from None
     return y_true, y_pred
 
 

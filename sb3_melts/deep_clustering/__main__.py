@@ -66,10 +66,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--test-fraction", type=float, default=0.2, help="held-out share (digits, file); mnist uses t10k")
     p.add_argument("--dynamic", action="store_true", help="run the dynamic-classes experiment (Fig. 12) instead")
     p.add_argument(
-        "--switch-epochs", type=parse_int_list, default=None, help="dynamic: comma list of epochs adding classes (default: quarters)"
+        "--switch-epochs",
+        type=parse_int_list,
+        default=None,
+        help="dynamic: comma list of epochs adding classes (default: quarters)",
     )
     p.add_argument(
-        "--class-counts", type=parse_int_list, default=(3, 5, 7, 10), help="dynamic: visible classes per stage (paper: 3,5,7,10)"
+        "--class-counts",
+        type=parse_int_list,
+        default=(3, 5, 7, 10),
+        help="dynamic: visible classes per stage (paper: 3,5,7,10)",
     )
     p.add_argument("--out", default="runs/deep_clustering", help="output folder")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
@@ -158,7 +164,9 @@ def main(argv: list[str] | None = None) -> int:
         switch = args.switch_epochs
         if switch is None:
             if n < len(counts):
-                raise ValueError(f"--dynamic with {len(counts)} stages (--class-counts) needs --epochs >= {len(counts)}, got {n}")
+                raise ValueError(
+                    f"--dynamic with {len(counts)} stages (--class-counts) needs --epochs >= {len(counts)}, got {n}"
+                )
             switch = tuple(round(n * i / len(counts)) for i in range(1, len(counts)))
         curves = dynamic_classes(
             args.method, train, test, n_epochs=n, switch_epochs=switch, class_counts=counts, seed=args.seed, **kwargs

@@ -134,7 +134,9 @@ def class_schedule(
     if len(set(switch_epochs)) != len(switch_epochs) or list(switch_epochs) != sorted(switch_epochs) or (
         switch_epochs and not 0 < switch_epochs[0]
     ):
-        raise ValueError(f"switch_epochs must be strictly increasing and > 0 (every stage lasts an epoch), got {switch_epochs}")
+        raise ValueError(
+            f"switch_epochs must be strictly increasing and > 0 (every stage lasts an epoch), got {switch_epochs}"
+        )
     if switch_epochs and switch_epochs[-1] >= n_epochs:
         raise ValueError(f"the last switch epoch {switch_epochs[-1]} must be < n_epochs={n_epochs}")
     if list(class_counts) != sorted(class_counts) or class_counts[-1] > len(classes) or class_counts[0] < 1:

@@ -276,7 +276,9 @@ class DPMM:
         # importing it here costs nothing and keeps `import sb3_melts.dpmm` free of scikit-learn
         from sklearn.utils import Tags, TargetTags
 
-        return Tags(estimator_type="clusterer", target_tags=TargetTags(required=False), non_deterministic=self.random_state is None)
+        return Tags(
+            estimator_type="clusterer", target_tags=TargetTags(required=False), non_deterministic=self.random_state is None
+        )
 
     def _check_fitted(self) -> Posterior:
         if self._post is None:

@@ -50,7 +50,8 @@ def kl_diag_gaussians(mu: th.Tensor, logvar: th.Tensor, means: th.Tensor, varian
         raise ValueError(f"mu and logvar must both have shape (B, D), got {tuple(mu.shape)} and {tuple(logvar.shape)}")
     if means.shape != variances.shape or means.dim() != 2 or means.shape[1] != mu.shape[1]:
         raise ValueError(
-            f"means and variances must both have shape (K, {mu.shape[1]}), got {tuple(means.shape)} and {tuple(variances.shape)}"
+            f"means and variances must both have shape (K, {mu.shape[1]}), "
+            f"got {tuple(means.shape)} and {tuple(variances.shape)}"
         )
     inv_var = 1.0 / variances  # (K, D)
     var_q = logvar.exp()  # (B, D)
@@ -282,5 +283,6 @@ def _to_numpy(z: np.ndarray | th.Tensor) -> np.ndarray:
     z = np.asarray(z, dtype=np.float64)
     if not np.all(np.isfinite(z)):
         # named here: the DPMM's own message speaks of an input X the user of an RL algorithm never passed
-        raise ValueError(f"The latents contain NaN or infinity ({int(np.sum(~np.isfinite(z)))} values); the encoder has diverged")
+        n_bad = int(np.sum(~np.isfinite(z)))
+        raise ValueError(f"The latents contain NaN or infinity ({n_bad} values); the encoder has diverged")
     return z
