@@ -5,7 +5,7 @@ import struct
 import numpy as np
 import pytest
 
-from sb3_melts.deep_clustering.__main__ import cli, main
+from sb3_melts.deep_clustering.__main__ import cli, format_scores, main
 from sb3_melts.deep_clustering.datasets import (
     ImageDataset,
     check_images,
@@ -213,3 +213,14 @@ def test_cli_dynamic_classes_writes_curves_and_figure(tmp_path, capsys):
     assert "gmvae5" in capsys.readouterr().out
     with pytest.raises(ValueError, match="at most 3"):
         main([*argv, "--method", "gmvae5", "--no-plots"])  # 3 classes cannot make the paper's 3/5/7/10 stages
+
+
+def test_score_line_names_the_used_clusters_behind_the_headline():
+    scores = {"accuracy": 0.9, "hungarian_accuracy": 0.9, "many_to_one_accuracy": 0.95, "nmi": 0.8, "ari": 0.7}
+    # a K=5 GMM that used 3 clusters on 3 classes: the headline is Hungarian, and the line says why
+    line = format_scores("vae+gmm5", {**scores, "accuracy_kind": "hungarian", "n_clusters": 5, "n_clusters_used": 3,
+                                      "n_classes": 3}, "test")  # fmt: skip
+    assert "accuracy  90.0% (hungarian, 3 clusters used == 3 classes)" in line and line.endswith("K 5 (3 used)")
+    line = format_scores("dpmm-vae", {**scores, "accuracy": 0.95, "accuracy_kind": "many-to-one", "n_clusters": 18,
+                                      "n_clusters_used": 18, "n_classes": 10}, "train")  # fmt: skip
+    assert "accuracy  95.0% (many-to-one, 18 clusters used != 10 classes)" in line

@@ -99,7 +99,9 @@ def format_scores(method: str, scores: dict[str, Any], split: str) -> str:
         used = scores["n_clusters_used"]
         return f"{method:10s} {split:5s}  K={scores['n_clusters']} ({used} used)  [no labels: metrics skipped]"
     kind = scores["accuracy_kind"]
-    why = "K == classes" if kind == "hungarian" else f"K={scores['n_clusters_used']} != {scores['n_classes']} classes"
+    # the headline depends on the clusters that received a point, not on the model's K (a GMM may leave some empty)
+    relation = "==" if kind == "hungarian" else "!="
+    why = f"{scores['n_clusters_used']} clusters used {relation} {scores['n_classes']} classes"
     return (
         f"{method:10s} {split:5s}  accuracy {100 * scores['accuracy']:5.1f}% ({kind}, {why})  "
         f"hungarian {100 * scores['hungarian_accuracy']:5.1f}%  many-to-one {100 * scores['many_to_one_accuracy']:5.1f}%  "
