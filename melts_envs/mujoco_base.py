@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import re
 from typing import Any
 
+import mujoco
 import numpy as np
 
 from melts_envs.core import TaskEnvMixin, check_reward_mode
 
-__all__ = ["BASE_TASK_COLORS", "MujocoTaskMixin", "check_reward_mode", "clip_action"]
+__all__ = ["BASE_TASK_COLORS", "MujocoTaskMixin", "check_reward_mode", "clip_action", "compile_model"]
 
 #: RGB colours by base task id, for ``render()``; the first 8 are the reference's Half-Cheetah 8-Task colours
 #: in the c8 order (run forward red, run backward green, ...), later ones cycle.
@@ -22,6 +24,40 @@ BASE_TASK_COLORS: tuple[tuple[float, float, float], ...] = (
     (0.5, 0.5, 0.0),
     (0.5, 0.5, 0.5),
 )
+
+
+# gymnasium's half_cheetah.xml declares <compiler settotalmass="14">, which mujoco >= 4 compiles with a deprecation
+# warning on stdout and into ./MUJOCO_LOG.TXT of the user's working directory, once per env made
+_SETTOTALMASS = re.compile(r'\s+settotalmass="([^"]+)"')
+_WARNS_ON_SETTOTALMASS = int(mujoco.__version__.split(".")[0]) >= 4
+
+
+def compile_model(path: str, width: int, height: int) -> tuple[mujoco.MjModel, mujoco.MjData]:
+    """
+    Compile an env's XML as gymnasium's ``MujocoEnv`` does, but apply a ``settotalmass`` compiler attribute through
+    ``mj_setTotalmass`` + ``mj_setConst`` on mujoco >= 4 (the same model to the bit, tested against HalfCheetah-v5), so
+    that making an env prints no deprecation warning and writes no ``MUJOCO_LOG.TXT``.
+
+    :param path: the XML file
+    :param width: render width (the offscreen buffer is grown to it)
+    :param height: render height
+    :return: the model and its data
+    """
+    with open(path, encoding="utf-8") as fh:
+        xml = fh.read()
+    match = _SETTOTALMASS.search(xml) if _WARNS_ON_SETTOTALMASS else None
+    # from_xml_string resolves relative asset paths against the working directory: only for self-contained XML
+    if match is None or "file=" in xml or "<include" in xml:
+        model = mujoco.MjModel.from_xml_path(path)
+        data = mujoco.MjData(model)
+    else:
+        model = mujoco.MjModel.from_xml_string(_SETTOTALMASS.sub("", xml, count=1))
+        data = mujoco.MjData(model)
+        mujoco.mj_setTotalmass(model, float(match.group(1)))
+        mujoco.mj_setConst(model, data)
+    model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
+    model.vis.global_.offheight = max(model.vis.global_.offheight, height)
+    return model, data
 
 
 def clip_action(action: np.ndarray, n_actuators: int) -> np.ndarray:
@@ -75,3 +111,6 @@ class MujocoTaskMixin(TaskEnvMixin):
 
     def _get_reset_info(self) -> dict[str, Any]:
         return self._task_info()
+
+    def _initialize_simulation(self) -> tuple[mujoco.MjModel, mujoco.MjData]:
+        return compile_model(self.fullpath, self.width, self.height)  # type: ignore[attr-defined]

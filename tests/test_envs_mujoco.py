@@ -241,6 +241,27 @@ def test_velocity_suites_reward_alive_bonus_and_termination(env_id):
     assert no_term.step(np.zeros(env.action_space.shape, np.float32))[2] is False
 
 
+def test_cheetah_is_halfcheetah_v5_to_the_bit_without_the_settotalmass_warning(tmp_path, monkeypatch, capfd):
+    monkeypatch.chdir(tmp_path)  # mujoco writes its warnings into ./MUJOCO_LOG.TXT
+    env = gym.make("MeltsCheetah8-v0").unwrapped
+    out = capfd.readouterr()
+    if int(mujoco.__version__.split(".")[0]) >= 4:
+        assert "settotalmass" not in out.out + out.err and not (tmp_path / "MUJOCO_LOG.TXT").exists()
+    ref = gym.make("HalfCheetah-v5").unwrapped
+    for field in ("body_mass", "body_inertia", "body_subtreemass", "dof_M0", "dof_invweight0", "actuator_acc0"):
+        np.testing.assert_array_equal(getattr(env.model, field), getattr(ref.model, field), err_msg=field)
+    env.reset(seed=0)
+    ref.reset(seed=0)
+    ref.set_state(env.data.qpos.copy(), env.data.qvel.copy())
+    rng = np.random.default_rng(0)
+    for _ in range(100):
+        action = rng.uniform(-1, 1, 6)
+        env.step(action)
+        ref.step(action)
+    np.testing.assert_array_equal(env.data.qpos, ref.data.qpos)
+    np.testing.assert_array_equal(env.data.qvel, ref.data.qvel)
+
+
 @pytest.mark.parametrize("env_id", ["MeltsCheetah8-v0", "MeltsHopperVel-v0", "MeltsAntGoalVel-v0"])
 def test_nan_or_misshaped_action_is_rejected_before_it_reaches_mujoco(env_id):
     env = gym.make(env_id).unwrapped
