@@ -102,8 +102,8 @@ def _f(row: dict, key: str) -> float:
 def summarise(results: list[dict], env_key: str, algos: list[str]) -> tuple[list[str], dict[str, tuple[float, float]]]:
     env_id = ENVS[env_key][0]
     by_algo = {a: [r for r in results if r["env"] == env_key and r["algo"] == a] for a in algos}
-    base_tasks = [c.split("/", 1)[1] for c in results[0]["rows"][-1] if c.startswith("return/")] if results else []
-    base_tasks = [b for b in base_tasks if any(f"return/{b}" in r["rows"][-1] for r in results if r["env"] == env_key)]
+    first = next(r for r in results if r["env"] == env_key)
+    base_tasks = [c.split("/", 1)[1] for c in first["rows"][-1] if c.startswith("return/")]
     lines = [
         f"### {env_id}",
         "",
@@ -158,15 +158,16 @@ def verdict(means: dict[str, tuple[float, float]]) -> str:
         + ")",
     ]
     holds = d >= g > s
-    return (
-        (
-            "The expected ordering MELTS-DPMM >= MELTS-Gauss > SAC **holds** in the means: "
-            if holds
-            else "The expected ordering MELTS-DPMM >= MELTS-Gauss > SAC **does not come out**: "
+    if holds and separated("melts_gauss", "sac"):
+        head = "The expected ordering MELTS-DPMM >= MELTS-Gauss > SAC **holds**: "
+    elif holds:
+        head = (
+            "The expected ordering MELTS-DPMM >= MELTS-Gauss > SAC **holds in the means only** "
+            "(the 95 % intervals overlap: not significant with these seeds): "
         )
-        + "; ".join(parts)
-        + "."
-    )
+    else:
+        head = "The expected ordering MELTS-DPMM >= MELTS-Gauss > SAC **does not come out**: "
+    return head + "; ".join(parts) + "."
 
 
 def main() -> None:
