@@ -127,7 +127,7 @@ def make_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="train.py",
         description="Train MELTS (SACMelts) and its baselines on melts_envs task suites (rl-zoo3 flag habits).",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        epilog="Defaults in [brackets]; a config file (--conf) fills what the command line leaves out. See docs/training.md.",
     )
     # every default is None here so that the YAML can fill what the command line leaves out
     parser.add_argument("--algo", type=str, default=None, help=f"algorithm, one of {', '.join(ALGOS)} [melts_dpmm]")
