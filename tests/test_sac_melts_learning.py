@@ -83,8 +83,10 @@ def zero_shot_return(model, wrap: bool, n_episodes: int = 30) -> float:
 
 @pytest.mark.slow
 @pytest.mark.xfail(
-    reason="not met yet: at 6k-20k steps SACMelts's zero-shot test return is within SB3 SAC's seed spread "
-    "(15k steps, seeds 0/1: -50.5/-49.7 vs -49.0/-48.2), both below the best task-blind scripted policy (-34.3)",
+    reason="not met: the latent carries the base task and the reward level but not the goal direction or target "
+    "velocity (ridge R^2 of the target from z: goal -0.5, velocity -0.2, ring 0.6-0.8), so SACMelts stays at "
+    "-45 to -74 at 10k steps (SAC without context -48 to -54) although SAC on [s, true task] reaches -18; "
+    "windows and z when acting and training are identical. See docs/sacmelts.md, 'Learning signal'",
     strict=False,
 )
 def test_zero_shot_test_return_beats_sac_without_context() -> None:
