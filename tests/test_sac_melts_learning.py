@@ -82,22 +82,17 @@ def zero_shot_return(model, wrap: bool, n_episodes: int = 30) -> float:
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    reason="not met: the latent carries the base task and the reward level but not the goal direction or target "
-    "velocity (ridge R^2 of the target from z: goal -0.5, velocity -0.2, ring 0.6-0.8), so SACMelts stays at "
-    "-45 to -74 at 10k steps (SAC without context -48 to -54) although SAC on [s, true task] reaches -18; the best "
-    "setting found (episode reconstruction, exact z', ratio 1) gets -46.3 vs -48.9 over 3 seeds at 20k, below the margin; "
-    "windows and z when acting and training are identical. See docs/sacmelts.md, 'Learning signal'",
-    strict=False,
-)
 def test_zero_shot_test_return_beats_sac_without_context() -> None:
-    """Same budget, nets and SAC settings, 3 seeds: MELTS's zero-shot return on the test tasks beats SB3 SAC, which
-    cannot tell the tasks apart (docs/envs.md: the best task-blind scripted policy gets -46.4, the oracle -9.3)."""
+    """Same budget (20k steps, about 6 CPU minutes per seed), nets and SAC settings, 3 seeds: MELTS's mean zero-shot
+    return on the test tasks beats SB3 SAC, which cannot tell the tasks apart, by 5 (docs/envs.md: the best task-blind
+    scripted policy gets -46.4, the oracle -9.3)."""
     budget = 20_000
     shared = ("ent_coef", "learning_rate", "gamma", "batch_size", "train_freq", "learning_starts", "policy_kwargs", "device")
     sac_kwargs = {k: SMALL[k] for k in shared}
-    # the best setting found so far (docs/sacmelts.md): the latent must explain whole episodes, 1 encoder step per SAC step
-    melts_kwargs = {**SMALL, "reconstruction": "episode", "next_context": "exact"}
+    # docs/sacmelts.md, "Learning signal": the latent must explain whole episodes (window reconstruction only learns the
+    # local reward level), 2 encoder steps per SAC step and a GRU of 64.
+    # Measured (seeds 0 / 1 / 2): -44.5 / -34.3 / -37.9 against SAC's -50.6 / -48.5 / -47.5.
+    melts_kwargs = {**SMALL, "reconstruction": "episode", "next_context": "exact", "encoder_hidden_dim": 64}
     melts_returns, sac_returns = [], []
     for seed in range(3):
         melts = SACMelts(
@@ -105,11 +100,11 @@ def test_zero_shot_test_return_beats_sac_without_context() -> None:
             "MeltsPoint-v0",
             **melts_kwargs,
             gradient_steps=25,
-            task_inference_ratio=1.0,
+            task_inference_ratio=2.0,
             buffer_size=budget,
             seed=seed,
         )
         melts_returns.append(zero_shot_return(melts.learn(budget), wrap=True))
         sac = SAC("MlpPolicy", "MeltsPoint-v0", **sac_kwargs, gradient_steps=25, buffer_size=budget, seed=seed)
         sac_returns.append(zero_shot_return(sac.learn(budget), wrap=False))
-    assert np.mean(melts_returns) > np.mean(sac_returns) + 3.0, (melts_returns, sac_returns)
+    assert np.mean(melts_returns) > np.mean(sac_returns) + 5.0, (melts_returns, sac_returns)
