@@ -1,7 +1,10 @@
 # CPU-sized MELTS on MeltsPoint-v0 (2-D point robot; goal / velocity / ring base tasks; 50-step episodes;
 # 60 train / 30 test tasks). Used by benchmarks/learning.py; about a minute or two per run on 2 cores.
 # The CPU_SIZED preset with a smaller GRU and window (the task shows within a few steps here), SAC nets of
-# [128, 128] and an update-to-data ratio of 0.5. The baselines (--algo sac | sac_oracle) get the same SAC settings.
+# [128, 128] and an update-to-data ratio of 0.5. Unlike CPU_SIZED, the latent reconstructs whole episodes, z' is
+# the exact window of s' and there are 2 task-inference steps per SAC step: on this env the window's own transitions
+# only teach the local reward level, not where the goal is (docs/sacmelts.md, "Learning signal on MeltsPoint-v0").
+# The baselines (--algo sac | sac_oracle) get the same SAC settings.
 description: "CPU-sized MELTS on MeltsPoint-v0 (benchmark and tests)"
 algo: melts_dpmm
 env: MeltsPoint-v0
@@ -20,7 +23,9 @@ hyperparams:
   train_freq: [500, step]
   gradient_steps: 250
   task_inference_batch_size: 256
-  task_inference_ratio: 0.125
+  task_inference_ratio: 2.0
+  reconstruction: episode
+  next_context: exact
   prior_fit_start: 4000
   prior_fit_interval: 2000
   prior_fit_n_latents: 2048
