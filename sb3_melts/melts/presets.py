@@ -50,33 +50,20 @@ REFERENCE: dict[str, Any] = dict(
 #: [256, 256], twice the reference's update-to-data ratio (0.256 SAC steps per env step; one task-inference step
 #: per 8 SAC steps) and a DPMM that starts after 20,000 steps and refits every 10,000. Not tuned for returns:
 #: chosen for CPU time per env step.
-CPU_SIZED: dict[str, Any] = dict(
-    context_size=16,
-    latent_dim=8,
-    encoder_hidden_dim=128,
-    learning_rate=3e-4,
-    task_inference_lr=3e-4,
-    buffer_size=300_000,
-    learning_starts=2000,
-    batch_size=256,
-    tau=0.005,
-    gamma=0.99,
-    train_freq=(1000, "step"),
-    gradient_steps=256,
-    task_inference_batch_size=256,
-    task_inference_ratio=1 / 8,
-    reconstruction="window",
-    state_loss_weight=1 / 3,
-    reward_loss_weight=1 / 3,
-    kl_weight=5e-4,
-    recency="linear",
-    ent_coef=0.2,
-    sac_context="sample",
-    next_context="shifted",
-    prior_fit_start=20_000,
-    prior_fit_interval=10_000,
-    prior_fit_n_latents=4096,
-    policy_kwargs=dict(net_arch=[256, 256]),
-)
+CPU_SIZED: dict[str, Any] = {
+    **REFERENCE,
+    "encoder_hidden_dim": 128,
+    "buffer_size": 300_000,
+    "learning_starts": 2000,
+    "train_freq": (1000, "step"),
+    "gradient_steps": 256,
+    "task_inference_batch_size": 256,
+    "task_inference_ratio": 1 / 8,
+    "reconstruction": "window",
+    "next_context": "shifted",
+    "prior_fit_start": 20_000,
+    "prior_fit_interval": 10_000,
+    "policy_kwargs": dict(net_arch=[256, 256]),
+}
 
 __all__ = ["CPU_SIZED", "REFERENCE"]
