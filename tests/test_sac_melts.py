@@ -10,6 +10,7 @@ from gymnasium import spaces
 from stable_baselines3.common.env_checker import check_env
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 import melts_envs  # noqa: F401  (registers the ids)
@@ -81,7 +82,7 @@ def test_wrapper_passes_check_env() -> None:
 
 def test_predict_loop_equals_evaluate_policy() -> None:
     model = tiny().learn(150)
-    env = DummyVecEnv([lambda: ContextObservation(gym.make("MeltsPoint-v0"), 4)])
+    env = DummyVecEnv([lambda: Monitor(ContextObservation(gym.make("MeltsPoint-v0"), 4))])
     env.seed(5)
     obs = env.reset()
     loop_actions = []
