@@ -129,10 +129,8 @@ def _groups(runs: list[Run]) -> dict[str, dict[str, list[Run]]]:
     return out
 
 
-def _curve_figure(env: str, by_algo: dict[str, list[Run]], column: str, ylabel: str, title: str, path: str) -> str | None:
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+def _draw_curves(ax, by_algo: dict[str, list[Run]], column: str, with_seed_count: bool) -> bool:
+    """Draw one mean curve with its 95 % band per algorithm; return whether anything was drawn."""
     drawn = False
     for algo, runs in sorted(by_algo.items()):
         steps, table = _aligned(runs, column)
@@ -140,10 +138,18 @@ def _curve_figure(env: str, by_algo: dict[str, list[Run]], column: str, ylabel: 
         if not np.any(keep):
             continue
         mean, low, high = mean_interval(table[:, keep])
-        ax.plot(steps[keep], mean, marker="o", markersize=3, label=f"{algo} ({len(runs)} seed{'s' * (len(runs) > 1)})")
+        label = f"{algo} ({len(runs)} seed{'s' * (len(runs) > 1)})" if with_seed_count else algo
+        ax.plot(steps[keep], mean, marker="o", markersize=3, label=label)
         ax.fill_between(steps[keep], low, high, alpha=0.25)
         drawn = True
-    if not drawn:
+    return drawn
+
+
+def _curve_figure(env: str, by_algo: dict[str, list[Run]], column: str, ylabel: str, title: str, path: str) -> str | None:
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    if not _draw_curves(ax, by_algo, column, with_seed_count=True):
         plt.close(fig)
         return None
     ax.set_xscale("log")
@@ -188,15 +194,7 @@ def _scores_figure(env: str, by_algo: dict[str, list[Run]], path: str) -> str | 
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
     drawn = False
     for ax, column, name in zip(axes, ("dpmm_ari", "dpmm_nmi"), ("ARI", "NMI"), strict=True):
-        for algo, runs in sorted(by_algo.items()):
-            steps, table = _aligned(runs, column)
-            keep = ~np.all(np.isnan(table), axis=0) & (steps > 0)
-            if not np.any(keep):
-                continue
-            mean, low, high = mean_interval(table[:, keep])
-            ax.plot(steps[keep], mean, marker="o", markersize=3, label=algo)
-            ax.fill_between(steps[keep], low, high, alpha=0.25)
-            drawn = True
+        drawn |= _draw_curves(ax, by_algo, column, with_seed_count=False)
         ax.set_xscale("log")
         ax.set_xlabel("environment steps")
         ax.set_ylabel(f"{name} (clusters vs base tasks)")
