@@ -13,6 +13,7 @@ from stable_baselines3.sac.policies import SACPolicy
 
 from sb3_melts.common.wrappers import ContextLayout
 from sb3_melts.task_inference.model import Posterior, TaskInferenceModel
+from sb3_melts.task_inference.numpy_encoder import NumpyTaskEncoder
 
 SAC_CONTEXTS = ("sample", "mean")
 NEXT_CONTEXTS = ("shifted", "exact", "same")
@@ -26,7 +27,10 @@ class MeltsPolicy(SACPolicy):
     The policy owns a :class:`~sb3_melts.task_inference.model.TaskInferenceModel` (GRU context encoder, Gaussian
     task encoder, decoders) and builds SB3's stock ``Actor`` and ``ContinuousCritic`` on ``Box(obs_dim +
     latent_dim)``: they consume ``[s, z]``, so SAC's losses, target networks and entropy tuning are unchanged.
-    ``predict`` needs only the observation: z is inferred from the window inside it.
+    ``predict`` needs only the observation: z is inferred from the window inside it. When acting on CPU with at most
+    ``numpy_acting_max_batch`` observations and no gradient, z comes from a numpy mirror of the encoder
+    (:class:`~sb3_melts.task_inference.numpy_encoder.NumpyTaskEncoder`: the same numbers to float32 round-off, about
+    half the time of PyTorch's GRU at batch 1); set the attribute to 0 to always use torch.
 
     :param observation_space: the wrapped observation space
     :param action_space: action space (Box)
@@ -46,6 +50,9 @@ class MeltsPolicy(SACPolicy):
         the work) or ``"same"`` (z of s, as the reference)
     :param kwargs: the other keyword arguments of :class:`stable_baselines3.sac.policies.SACPolicy`
     """
+
+    #: largest batch for which acting uses the numpy encoder (beyond it PyTorch's batched GRU is faster)
+    numpy_acting_max_batch: int = 8
 
     def __init__(
         self,
@@ -211,7 +218,35 @@ class MeltsPolicy(SACPolicy):
         return self._predict(obs, deterministic=deterministic)
 
     def _predict(self, observation: th.Tensor, deterministic: bool = False) -> th.Tensor:  # type: ignore[override]
-        return self.actor(self.augment(observation, deterministic), deterministic)
+        return self.actor(self.acting_input(observation, deterministic), deterministic)
+
+    def acting_input(self, observation: th.Tensor, deterministic: bool = False) -> th.Tensor:
+        """
+        ``augment`` for acting: the numpy encoder when it applies (CPU, no gradient, a small batch), else torch.
+
+        :param observation: (B, flat_dim) ContextObservation vectors
+        :param deterministic: use the mean latent
+        :return: (B, obs_dim + latent_dim) ``[s, z]``
+        """
+        if (
+            observation.shape[0] > self.numpy_acting_max_batch
+            or th.is_grad_enabled()
+            or observation.dtype != th.float32
+            or not NumpyTaskEncoder.supports(observation.device)
+        ):
+            return self.augment(observation, deterministic)
+        if getattr(self, "_numpy_encoder", None) is None:
+            self._numpy_encoder = NumpyTaskEncoder(self.task_inference.context_encoder, self.task_inference.task_encoder)
+        layout = self.layout
+        flat = observation.numpy()
+        window = flat[:, layout.window_slice].reshape(-1, layout.context_size, layout.row_dim)
+        mu, log_var = self._numpy_encoder.encode(window, flat[:, layout.mask_slice])
+        if deterministic or self.sac_context == "mean":
+            z = mu
+        else:
+            # torch's generator, as the torch path draws it, so that SB3's seeding governs both
+            z = mu + np.exp(0.5 * log_var) * th.randn(mu.shape).numpy()
+        return th.from_numpy(np.concatenate([flat[:, : layout.obs_dim], z.astype(np.float32)], axis=1))
 
 
 MlpPolicy = MeltsPolicy
