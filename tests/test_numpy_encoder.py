@@ -81,8 +81,15 @@ def test_mirror_rejects_what_it_cannot_mirror() -> None:
 
 def _policy_and_obs(n: int = 4) -> tuple[SACMelts, th.Tensor]:
     model = SACMelts(
-        "MlpPolicy", "MeltsPoint-v0", context_size=5, latent_dim=3, encoder_hidden_dim=12, learning_starts=0,
-        policy_kwargs=dict(net_arch=[8]), seed=0, device="cpu",
+        "MlpPolicy",
+        "MeltsPoint-v0",
+        context_size=5,
+        latent_dim=3,
+        encoder_hidden_dim=12,
+        learning_starts=0,
+        policy_kwargs=dict(net_arch=[8]),
+        seed=0,
+        device="cpu",
     )
     env = model.get_env()
     obs = [env.reset()]

@@ -87,9 +87,7 @@ class NumpyTaskEncoder:
         self._refresh()
         windows = np.asarray(windows, dtype=np.float32)
         if windows.ndim != 3 or windows.shape[-1] != self.context_encoder.row_dim:
-            raise ValueError(
-                f"windows must have shape (B, T, {self.context_encoder.row_dim}), got {tuple(windows.shape)}"
-            )
+            raise ValueError(f"windows must have shape (B, T, {self.context_encoder.row_dim}), got {tuple(windows.shape)}")
         if masks is not None:
             windows = windows * np.asarray(masks, dtype=np.float32)[..., None]
         batch, length, row_dim = windows.shape
