@@ -352,7 +352,7 @@ class SACMelts(SAC):
         )
         if self._prior_state is not None:
             self.prior.load_state_dict(self._prior_state)
-        self._latent_pool: deque[np.ndarray] = deque()
+        self._latent_pool: deque[th.Tensor] = deque()
         self.timings: defaultdict[str, float] = defaultdict(float)
 
     def _check_vec_normalize(self) -> None:
@@ -446,7 +446,7 @@ class SACMelts(SAC):
         :param n_steps: number of gradient steps
         """
         model = self.task_inference
-        stats: defaultdict[str, list[float]] = defaultdict(list)
+        stats: defaultdict[str, list[th.Tensor]] = defaultdict(list)
         for _ in range(n_steps):
             data = self.replay_buffer.sample_task_inference(
                 self.task_inference_batch_size,
@@ -474,22 +474,27 @@ class SACMelts(SAC):
             self.policy.encoder_optimizer.step()
             self.policy.decoder_optimizer.step()
 
-            stats["task_inference_loss"].append(terms.loss.item())
-            stats["recon_state"].append(terms.recon_state.item())
-            stats["recon_reward"].append(terms.recon_reward.item())
-            stats["kl"].append(terms.kl.item())
-            stats["z_mean_abs"].append(posterior.mu.detach().abs().mean().item())
-            stats["z_std"].append(th.exp(0.5 * posterior.log_var.detach()).mean().item())
+            # kept as tensors and read once after the loop: an .item() per statistic would stall a GPU every step
+            with th.no_grad():
+                stats["task_inference_loss"].append(terms.loss.detach())
+                stats["recon_state"].append(terms.recon_state.detach())
+                stats["recon_reward"].append(terms.recon_reward.detach())
+                stats["kl"].append(terms.kl.detach())
+                stats["z_mean_abs"].append(posterior.mu.abs().mean())
+                stats["z_std"].append(th.exp(0.5 * posterior.log_var).mean())
             self._remember_latents(z.detach())
         self._n_task_inference_steps += n_steps
-        for key, values in stats.items():
-            self.logger.record(f"train/{key}", float(np.mean(values)))
+        if stats:
+            means = th.stack([th.stack(values).float().mean() for values in stats.values()]).cpu().numpy()
+            for key, value in zip(stats, means):
+                self.logger.record(f"train/{key}", float(value))
         self.logger.record("train/task_inference_steps", self._n_task_inference_steps, exclude="tensorboard")
 
     def _remember_latents(self, z: th.Tensor) -> None:
         if self.prior_name != "dpmm":
             return
-        self._latent_pool.append(z.cpu().numpy().astype(np.float64))
+        # stays on the device until a fit needs it (a copy to the host per step would stall a GPU)
+        self._latent_pool.append(z)
         # keep the newest prior_fit_n_latents samples
         while sum(len(x) for x in self._latent_pool) - len(self._latent_pool[0]) >= self.prior_fit_n_latents:
             self._latent_pool.popleft()
@@ -499,7 +504,7 @@ class SACMelts(SAC):
             return
         if self._last_prior_fit is not None and self.num_timesteps - self._last_prior_fit < self.prior_fit_interval:
             return
-        latents = np.concatenate(list(self._latent_pool))[-self.prior_fit_n_latents :]
+        latents = th.cat(list(self._latent_pool))[-self.prior_fit_n_latents :].cpu().numpy().astype(np.float64)
         start = time.perf_counter()
         self.prior.fit(latents)
         self.timings["prior_fit"] += time.perf_counter() - start
