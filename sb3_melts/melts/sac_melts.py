@@ -486,7 +486,7 @@ class SACMelts(SAC):
         self._n_task_inference_steps += n_steps
         if stats:
             means = th.stack([th.stack(values).float().mean() for values in stats.values()]).cpu().numpy()
-            for key, value in zip(stats, means):
+            for key, value in zip(stats, means, strict=True):
                 self.logger.record(f"train/{key}", float(value))
         self.logger.record("train/task_inference_steps", self._n_task_inference_steps, exclude="tensorboard")
 

@@ -102,8 +102,15 @@ class NumpyTaskEncoder:
         inputs = np.ascontiguousarray(inputs.reshape(3 * h, length, batch).transpose(1, 0, 2))
         b_hn = self._b_hh[two:]
         hidden, gates, rz, cand, diff = self._work(batch)
-        hidden[:] = 0.0
-        for step in inputs:
+        # the first step starts from h = 0, so W_hh h = 0: h_1 = (1 - z) * tanh(x_n + r * b_hn)
+        first = inputs[0]
+        expit(first[:two], out=rz)
+        np.multiply(rz[:h], b_hn, out=cand)
+        cand += first[two:]
+        np.tanh(cand, out=cand)
+        np.multiply(rz[h:], cand, out=diff)
+        np.subtract(cand, diff, out=hidden)
+        for step in inputs[1:]:
             np.matmul(self._w_hh, hidden, out=gates)
             np.add(step[:two], gates[:two], out=rz)
             expit(rz, out=rz)
