@@ -89,6 +89,23 @@ def gru_pass_time(model: SACMelts, batch: int, repeats: int = 5) -> float:
     return statistics.median(times)
 
 
+def acting_latent_time(model: SACMelts, repeats: int = 2000) -> tuple[float, float]:
+    """Seconds to infer z for one observation when acting: the numpy mirror (the default) and torch's GRU."""
+    obs = th.as_tensor(model.get_env().reset(), dtype=th.float32)
+    policy = model.policy
+    out, default = [], policy.numpy_acting_max_batch
+    for limit in (default, 0):
+        policy.numpy_acting_max_batch = limit
+        with th.no_grad():
+            policy.acting_input(obs)
+            start = time.perf_counter()
+            for _ in range(repeats):
+                policy.acting_input(obs)
+            out.append((time.perf_counter() - start) / repeats)
+    policy.numpy_acting_max_batch = default
+    return out[0], out[1]
+
+
 def multi_env_collection(kwargs: dict[str, Any], common: dict[str, Any], steps: int, n_envs: int = 4) -> tuple[float, float]:
     """Collection cost per env step with a DummyVecEnv of n_envs (the GRU then runs on n_envs windows at once)."""
     from stable_baselines3.common.env_util import make_vec_env
@@ -200,6 +217,7 @@ def main() -> None:
             sac_step_sb3=sac_step_sb3,
             context=min(contexts),
             coll4=multi_env_collection(kwargs, common, args.collection_steps // 4),
+            acting=acting_latent_time(melts),
             hidden=ti.hidden_dim,
             ti_batch=kwargs["task_inference_batch_size"],
             length=length,
@@ -220,6 +238,10 @@ def main() -> None:
         print(
             f"  collection per env step: SACMelts {1e3 * coll_melts:.3f} ms, SB3 {1e3 * coll_sac:.3f} ms, "
             f"ratio {coll_melts / coll_sac:.2f} (target <= 1.5)"
+        )
+        print(
+            f"  z for one observation when acting: numpy {1e3 * r['acting'][0]:.3f} ms, "
+            f"torch GRU {1e3 * r['acting'][1]:.3f} ms"
         )
         coll4 = r["coll4"]
         print(
@@ -259,12 +281,14 @@ def write_results(args: argparse.Namespace, env_steps: int, sac_steps: int, repo
     lines += [
         "",
         "SAC steps timed alone (32 steps, alternated with SB3's and with the GRU pass, best of 3 rounds); collection timed "
-        "as learn() without gradient steps (best of 2 alternated rounds), 1 env and a DummyVecEnv of 4.",
+        "as learn() without gradient steps (best of 2 alternated rounds), 1 env and a DummyVecEnv of 4. Acting infers z with "
+        "the numpy mirror of the encoder (batches up to 8 on CPU); the last column times that against torch's GRU for one "
+        "observation.",
         "",
         "| preset | SAC step SACMelts (ms) | of which z, z' (ms) | SB3 SAC step (ms) | GRU pass, 2 x 256 windows (ms) | "
         "target SB3 + 1.2 GRU (ms) | collection / env step SACMelts vs SB3 (ms) | ratio (target <= 1.5) | "
-        "same, 4 envs | ratio |",
-        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+        "same, 4 envs | ratio | z per acting step, numpy vs torch (ms) |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
     ]
     for name, r in report.items():
         budget = r["sac_step_sb3"] + 1.2 * r["gru"]
@@ -273,7 +297,8 @@ def write_results(args: argparse.Namespace, env_steps: int, sac_steps: int, repo
             f"{1e3 * r['sac_step_sb3']:.1f} | "
             f"{1e3 * r['gru']:.1f} | {1e3 * budget:.1f} ({'met' if r['sac_step_melts'] <= budget else 'missed'}) | "
             f"{1e3 * r['coll_melts']:.3f} vs {1e3 * r['coll_sac']:.3f} | {r['coll_melts'] / r['coll_sac']:.2f} | "
-            f"{1e3 * r['coll4'][0]:.3f} vs {1e3 * r['coll4'][1]:.3f} | {r['coll4'][0] / r['coll4'][1]:.2f} |"
+            f"{1e3 * r['coll4'][0]:.3f} vs {1e3 * r['coll4'][1]:.3f} | {r['coll4'][0] / r['coll4'][1]:.2f} | "
+            f"{1e3 * r['acting'][0]:.3f} vs {1e3 * r['acting'][1]:.3f} |"
         )
     lines += [
         "",

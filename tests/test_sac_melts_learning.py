@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import multiprocessing
+import os
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -81,30 +84,57 @@ def zero_shot_return(model, wrap: bool, n_episodes: int = 30) -> float:
     return float(np.mean(returns))
 
 
-@pytest.mark.slow
-def test_zero_shot_test_return_beats_sac_without_context() -> None:
-    """Same budget (20k steps, about 6 CPU minutes per seed), nets and SAC settings, 3 seeds: MELTS's mean zero-shot
-    return on the test tasks beats SB3 SAC, which cannot tell the tasks apart, by 5 (docs/envs.md: the best task-blind
-    scripted policy gets -46.4, the oracle -9.3)."""
-    budget = 20_000
-    shared = ("ent_coef", "learning_rate", "gamma", "batch_size", "train_freq", "learning_starts", "policy_kwargs", "device")
-    sac_kwargs = {k: SMALL[k] for k in shared}
-    # docs/sacmelts.md, "Learning signal": the latent must explain whole episodes (window reconstruction only learns the
-    # local reward level), 2 encoder steps per SAC step and a GRU of 64.
-    # Measured (seeds 0 / 1 / 2): -44.5 / -34.3 / -37.9 against SAC's -50.6 / -48.5 / -47.5.
-    melts_kwargs = {**SMALL, "reconstruction": "episode", "next_context": "exact", "encoder_hidden_dim": 64}
-    melts_returns, sac_returns = [], []
-    for seed in range(3):
-        melts = SACMelts(
+# docs/sacmelts.md, "Learning signal": the latent must explain whole episodes (window reconstruction only learns the
+# local reward level), with 2 encoder steps per SAC step and a GRU of 64.
+MELTS_RETURN = {**SMALL, "reconstruction": "episode", "next_context": "exact", "encoder_hidden_dim": 64}
+SAC_SHARED = ("ent_coef", "learning_rate", "gamma", "batch_size", "train_freq", "learning_starts", "policy_kwargs", "device")
+
+
+def train_and_evaluate(job: tuple[str, int, int, int]) -> float:
+    """
+    One run of the return comparison (a module-level function, so that a spawned worker process can run it).
+
+    :param job: algorithm ("melts" or "sac"), seed, budget in env steps, task-inference batch size
+    :return: mean zero-shot return on the test tasks
+    """
+    algo, seed, budget, task_inference_batch = job
+    th.set_num_threads(1)
+    if algo == "melts":
+        model = SACMelts(
             "MlpPolicy",
             "MeltsPoint-v0",
-            **melts_kwargs,
+            **{**MELTS_RETURN, "task_inference_batch_size": task_inference_batch},
             gradient_steps=25,
             task_inference_ratio=2.0,
             buffer_size=budget,
             seed=seed,
         )
-        melts_returns.append(zero_shot_return(melts.learn(budget), wrap=True))
-        sac = SAC("MlpPolicy", "MeltsPoint-v0", **sac_kwargs, gradient_steps=25, buffer_size=budget, seed=seed)
-        sac_returns.append(zero_shot_return(sac.learn(budget), wrap=False))
+        return zero_shot_return(model.learn(budget), wrap=True)
+    sac_kwargs = {k: SMALL[k] for k in SAC_SHARED}
+    model = SAC("MlpPolicy", "MeltsPoint-v0", **sac_kwargs, gradient_steps=25, buffer_size=budget, seed=seed)
+    return zero_shot_return(model.learn(budget), wrap=False)
+
+
+def compare_returns(budget: int, task_inference_batch: int, seeds: int = 3) -> tuple[list[float], list[float]]:
+    """Zero-shot test returns of SACMelts and of SB3 SAC without context, same budget and SAC settings, one seed per
+    run, spread over up to 2 worker processes (longest runs first)."""
+    jobs = [("melts", seed, budget, task_inference_batch) for seed in range(seeds)]
+    jobs += [("sac", seed, budget, task_inference_batch) for seed in range(seeds)]
+    workers = max(1, min(2, os.cpu_count() or 1))
+    if workers == 1:
+        returns = [train_and_evaluate(job) for job in jobs]
+    else:
+        with multiprocessing.get_context("spawn").Pool(workers) as pool:
+            returns = pool.map(train_and_evaluate, jobs, chunksize=1)
+    return returns[:seeds], returns[seeds:]
+
+
+@pytest.mark.slow
+def test_zero_shot_test_return_beats_sac_without_context() -> None:
+    """Same budget (20k steps), nets and SAC settings, 3 seeds: MELTS's mean zero-shot return on the test tasks beats
+    SB3 SAC, which cannot tell the tasks apart, by 5 (docs/envs.md: the best task-blind scripted policy gets -46.4, the
+    oracle -9.3). About 6 CPU minutes per MELTS seed, 10 minutes on 2 cores: too long for CI. Measured (seeds
+    0 / 1 / 2): -44.5 / -34.3 / -37.9 against SAC's -50.6 / -48.5 / -47.5. The cheaper budgets tried do not separate
+    the two reliably (docs/sacmelts.md, "Learning signal")."""
+    melts_returns, sac_returns = compare_returns(budget=20_000, task_inference_batch=128)
     assert np.mean(melts_returns) > np.mean(sac_returns) + 5.0, (melts_returns, sac_returns)
