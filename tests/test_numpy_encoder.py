@@ -67,8 +67,12 @@ def test_mirror_sees_optimizer_steps_and_loaded_weights() -> None:
 def test_mirror_rejects_what_it_cannot_mirror() -> None:
     model = _model()
     mirror = NumpyTaskEncoder(model.context_encoder, model.task_encoder)
-    with pytest.raises(ValueError, match=r"windows must have shape \(B, T, 9\)"):
+    with pytest.raises(ValueError, match=r"windows must have shape \(B, T >= 1, 9\), got \(2, 5, 7\)"):
         mirror.encode(np.zeros((2, 5, 7), np.float32))
+    with pytest.raises(ValueError, match=r"T >= 1"):
+        mirror.encode(np.zeros((2, 0, 9), np.float32))
+    with pytest.raises(ValueError, match=r"masks must have shape \(2, 5\)"):
+        mirror.encode(np.zeros((2, 5, 9), np.float32), np.ones((2, 4), np.float32))
     model.double()
     with pytest.raises(TypeError, match="float32"):
         NumpyTaskEncoder(model.context_encoder, model.task_encoder).encode(np.zeros((1, 5, 9)))

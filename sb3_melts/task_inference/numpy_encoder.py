@@ -86,10 +86,14 @@ class NumpyTaskEncoder:
         """
         self._refresh()
         windows = np.asarray(windows, dtype=np.float32)
-        if windows.ndim != 3 or windows.shape[-1] != self.context_encoder.row_dim:
-            raise ValueError(f"windows must have shape (B, T, {self.context_encoder.row_dim}), got {tuple(windows.shape)}")
+        row_dim = self.context_encoder.row_dim
+        if windows.ndim != 3 or windows.shape[-1] != row_dim or windows.shape[1] < 1:
+            raise ValueError(f"windows must have shape (B, T >= 1, {row_dim}), got {tuple(windows.shape)}")
         if masks is not None:
-            windows = windows * np.asarray(masks, dtype=np.float32)[..., None]
+            masks = np.asarray(masks, dtype=np.float32)
+            if masks.shape != windows.shape[:2]:
+                raise ValueError(f"masks must have shape {windows.shape[:2]} to match the windows, got {masks.shape}")
+            windows = windows * masks[..., None]
         batch, length, row_dim = windows.shape
         h = self._hidden
         two = 2 * h
