@@ -3,6 +3,6 @@ import os
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-import torch as th  # noqa: E402
+import torch as th
 
 th.set_num_threads(1)

@@ -256,6 +256,47 @@ def test_task_inference_batch_shapes_and_window_targets() -> None:
         buffer.sample_task_inference(4, reconstruction="trajectory")
 
 
+def test_episode_row_subsample_is_uniform_over_the_episode() -> None:
+    """reconstruction_rows: k of the episode's stored slots, distinct, uniform (chi-square), never a foreign slot."""
+    buffer = make_buffer(50, 1, 2, seed=3)
+    rows = np.tile(np.arange(10), (4, 1))
+    valid = np.ones((4, 10), bool)
+    valid[1, 6:] = False  # a 6-step episode
+    valid[2, 2:] = False  # a 2-step episode: fewer than k, all kept
+    valid[3, :3] = False  # its start overwritten at the ring seam
+    counts = np.zeros((4, 10))
+    for _ in range(3000):
+        kept, kept_valid = buffer.subsample_rows(rows, valid, 4)
+        assert kept.shape == (4, 4)
+        for b in range(4):
+            real = kept[b][kept_valid[b]]
+            assert len(set(real)) == len(real) == min(4, valid[b].sum())
+            assert valid[b][real].all()
+            counts[b, real] += 1
+    for b in (0, 1, 3):
+        observed = counts[b][valid[b]]
+        assert stats.chisquare(observed).pvalue > 1e-3, (b, observed)
+    np.testing.assert_array_equal(counts[2, :2], 3000)
+
+
+def test_task_inference_batch_with_row_subsample() -> None:
+    full, sub = make_buffer(100, 2, 4, seed=5), make_buffer(100, 2, 4, seed=5)
+    fill(full, 100, seed=2)
+    fill(sub, 100, seed=2)
+    episode = full.sample_task_inference(16, reconstruction="episode")
+    picked = sub.sample_task_inference(16, reconstruction="episode", n_rows=3)  # the same points: drawn first
+    np.testing.assert_array_equal(picked.contexts.numpy(), episode.contexts.numpy())
+    assert picked.observations.shape == (16, 3, OBS_DIM)
+    for b in range(16):
+        mask = picked.target_masks[b].numpy().astype(bool)
+        assert mask.sum() == min(3, int(episode.target_masks[b].sum()))
+        candidates = episode.observations[b][episode.target_masks[b].bool()].numpy()
+        for row in picked.observations[b][mask].numpy():
+            assert np.isclose(candidates, row).all(axis=1).any()  # a transition of the window's own episode
+    with pytest.raises(ValueError, match="n_rows must be None or an integer >= 1"):
+        sub.sample_task_inference(4, reconstruction="episode", n_rows=0)
+
+
 def test_seeded_sampling_is_reproducible() -> None:
     a, b = make_buffer(50, 1, 3, seed=7), make_buffer(50, 1, 3, seed=7)
     fill(a, 50, seed=0)

@@ -268,11 +268,23 @@ class ImageObsEnv(gym.Env):
         (dict(dpmm_kwargs=dict(gamma0=1.0)), "dpmm_kwargs were given"),
         (dict(optimize_memory_usage=True), "optimize_memory_usage"),
         (dict(policy_kwargs=dict(latent_dim=5)), "Pass latent_dim to SACMelts directly"),
+        (dict(reconstruction_rows=0), "reconstruction_rows must be an integer >= 1"),
+        (dict(reconstruction="window", reconstruction_rows=8), "reconstruction_rows .* needs reconstruction='episode'"),
     ],
 )
 def test_bad_arguments(kwargs, match) -> None:
     with pytest.raises(ValueError, match=match):
         tiny(**kwargs)
+
+
+def test_episode_row_subsample_trains_on_k_rows_per_window(tmp_path) -> None:
+    model = tiny(reconstruction="episode", reconstruction_rows=5)
+    model.learn(120)
+    assert model._n_task_inference_steps > 0
+    data = model.replay_buffer.sample_task_inference(8, reconstruction="episode", n_rows=model.reconstruction_rows)
+    assert data.observations.shape[1] == 5 and model.replay_buffer.max_episode_length > 5
+    model.save(tmp_path / "model.zip")
+    assert SACMelts.load(tmp_path / "model.zip", device="cpu").reconstruction_rows == 5
 
 
 def test_bad_vec_envs() -> None:

@@ -369,6 +369,7 @@ class MeltsReplayBuffer(ReplayBuffer):
         reconstruction: Literal["episode", "window"] = "episode",
         max_episode_steps: int | None = None,
         env: VecNormalize | None = None,
+        n_rows: int | None = None,
     ) -> TaskInferenceSamples:
         """
         A task-inference batch: recency-weighted points, their windows and the transitions to reconstruct.
@@ -379,8 +380,13 @@ class MeltsReplayBuffer(ReplayBuffer):
             transitions and the point's transition ``p - n_w ... p`` (needed when the task switches inside an episode)
         :param max_episode_steps: cap on the reconstructed episode length (default: the longest episode seen)
         :param env: unused (windows and targets are raw, as the observation wrapper sees them)
+        :param n_rows: with ``"episode"``, keep this many of each episode's stored transitions, drawn uniformly without
+            replacement (all of them when the episode has fewer): an unbiased estimate of each window's mean error
+            for a fraction of the decoder work. ``None``: every transition (the reference)
         :return: the samples
         """
+        if n_rows is not None and (isinstance(n_rows, bool) or not isinstance(n_rows, (int, np.integer)) or n_rows < 1):
+            raise ValueError(f"n_rows must be None or an integer >= 1, got {n_rows!r}")
         if reconstruction not in RECONSTRUCTIONS:
             raise ValueError(f"reconstruction must be one of {RECONSTRUCTIONS}, got {reconstruction!r}")
         batch_inds, env_inds = self.sample_recency_points(batch_size)
@@ -390,7 +396,10 @@ class MeltsReplayBuffer(ReplayBuffer):
             targets, target_mask = rows17, valid17
         else:
             length = self.max_episode_length if max_episode_steps is None else min(max_episode_steps, self.max_episode_length)
-            targets, target_mask = self._episode_rows(batch_inds, env_inds, max(length, 1))
+            rows, target_mask = self.episode_indices(batch_inds, env_inds, max(length, 1))
+            if n_rows is not None and n_rows < rows.shape[1]:
+                rows, target_mask = self.subsample_rows(rows, target_mask, n_rows)
+            targets = self._gather(rows, env_inds, target_mask)
         task_ids = self.task_ids[batch_inds, env_inds] if self.store_task_ids else np.full(len(batch_inds), -1)
         # fresh arrays: share their memory with the tensors (on CPU) instead of copying them again
         rows17_t = self.to_torch(rows17, copy=False)
@@ -427,6 +436,21 @@ class MeltsReplayBuffer(ReplayBuffer):
         valid = (ages >= 0) & (ages < self.size())
         valid &= self.episode_steps[rows, env_inds[:, None]] == offsets
         return rows, valid
+
+    def subsample_rows(self, rows: np.ndarray, valid: np.ndarray, n_rows: int) -> tuple[np.ndarray, np.ndarray]:
+        """
+        ``n_rows`` of each sample's valid slots, uniformly without replacement (all valid ones, then invalid padding,
+        when fewer are valid).
+
+        :param rows: (B, L) slots
+        :param valid: (B, L) which slots hold the sample's episode
+        :param n_rows: slots to keep per sample (< L)
+        :return: the kept slots (B, n_rows) and their validity
+        """
+        # random keys in [0, 1) for valid slots and [1, 2) for the others: the n_rows smallest are a uniform draw
+        keys = self.rng.random(rows.shape) + ~valid
+        pick = np.argpartition(keys, n_rows - 1, axis=1)[:, :n_rows]
+        return np.take_along_axis(rows, pick, axis=1), np.take_along_axis(valid, pick, axis=1)
 
     def _episode_rows(self, batch_inds: np.ndarray, env_inds: np.ndarray, length: int) -> tuple[np.ndarray, np.ndarray]:
         rows, valid = self.episode_indices(batch_inds, env_inds, length)

@@ -165,6 +165,9 @@ class SACMelts(SAC):
     :param reconstruction: ``"episode"`` (the reference: every transition of the window's episode, from one z) or
         ``"window"`` (the window's transitions and the current one: use it when tasks switch inside episodes)
     :param max_reconstruction_steps: cap on the episode length reconstructed (default: the longest episode seen)
+    :param reconstruction_rows: with ``reconstruction="episode"``, decode this many of the episode's transitions per
+        window, drawn uniformly without replacement at each step (an unbiased estimate of the same per-window mean
+        error, for a fraction of the decoder work on long episodes); ``None``: all of them, as the reference
     :param state_loss_weight: weight of the next-state MSE (per dim) in the loss (the reference: 1/3)
     :param reward_loss_weight: weight of the reward MSE (the reference: 1/3)
     :param kl_weight: beta of the KL term (the reference: 5e-4)
@@ -222,6 +225,7 @@ class SACMelts(SAC):
         task_inference_lr: float = 3e-4,
         reconstruction: Literal["episode", "window"] = "episode",
         max_reconstruction_steps: int | None = None,
+        reconstruction_rows: int | None = None,
         state_loss_weight: float = 1.0 / 3.0,
         reward_loss_weight: float = 1.0 / 3.0,
         kl_weight: float = 5e-4,
@@ -249,6 +253,14 @@ class SACMelts(SAC):
         if max_reconstruction_steps is not None:
             max_reconstruction_steps = _positive_int("max_reconstruction_steps", max_reconstruction_steps)
         self.max_reconstruction_steps = max_reconstruction_steps
+        if reconstruction_rows is not None:
+            reconstruction_rows = _positive_int("reconstruction_rows", reconstruction_rows)
+            if self.reconstruction != "episode":
+                raise ValueError(
+                    f"reconstruction_rows subsamples the episode's transitions: it needs reconstruction='episode', got "
+                    f"reconstruction={self.reconstruction!r} (whose targets are the window's own n_w + 1 rows)"
+                )
+        self.reconstruction_rows = reconstruction_rows
         weights = {"state_loss_weight": state_loss_weight, "reward_loss_weight": reward_loss_weight, "kl_weight": kl_weight}
         for name, weight in weights.items():
             if not weight >= 0:
@@ -452,6 +464,7 @@ class SACMelts(SAC):
                 self.task_inference_batch_size,
                 reconstruction=self.reconstruction,
                 max_episode_steps=self.max_reconstruction_steps,
+                n_rows=self.reconstruction_rows,
             )
             posterior = model.encode(data.contexts, data.context_masks)
             z = model.sample(posterior)
