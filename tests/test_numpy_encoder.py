@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import copy
+import sys
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 import pytest
 import torch as th
@@ -129,3 +133,36 @@ def test_acting_falls_back_to_torch_for_large_batches_and_gradients() -> None:
     out = policy.acting_input(obs, deterministic=True)  # gradients on: torch, and they reach the encoder
     out.sum().backward()
     assert policy.task_inference.context_encoder.gru.weight_hh_l0.grad is not None
+
+
+def test_mirror_is_safe_to_share_between_threads() -> None:
+    model = _model(hidden=32)
+    mirror = NumpyTaskEncoder(model.context_encoder, model.task_encoder)
+    inputs = [_windows(model, 1, length=16, seed=s) for s in range(8)]
+    expected = [mirror.encode(r.numpy(), m.numpy())[0] for r, m in inputs]
+
+    def run(k: int) -> bool:
+        rows, masks = inputs[k % 8]
+        return all(np.array_equal(mirror.encode(rows.numpy(), masks.numpy())[0], expected[k % 8]) for _ in range(200))
+
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)  # switch threads between almost every bytecode, so that a shared buffer would race
+    try:
+        with ThreadPoolExecutor(4) as pool:
+            assert all(pool.map(run, range(16)))
+    finally:
+        sys.setswitchinterval(interval)
+
+
+def test_a_deep_copied_policy_acts_with_its_own_weights() -> None:
+    model, obs = _policy_and_obs()
+    policy = model.policy
+    with th.no_grad():
+        policy.acting_input(obs, deterministic=True)  # the mirror exists before the copy
+        twin = copy.deepcopy(policy)
+        for p in twin.task_inference.task_encoder.parameters():
+            p.add_(1.0)
+        np.testing.assert_allclose(
+            twin.acting_input(obs, deterministic=True).numpy(), twin.augment(obs, deterministic=True).numpy(), atol=1e-5
+        )
+        assert not np.allclose(twin.acting_input(obs, True).numpy(), policy.acting_input(obs, True).numpy())

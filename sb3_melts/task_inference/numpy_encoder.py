@@ -3,7 +3,7 @@
 At batch 1 PyTorch's GRU spends most of its time in per-call and per-step dispatch, not in arithmetic: over one
 window of 16 rows at width 128 it takes about 0.3 ms on these cores, as long as SB3's whole SAC env step. The same
 recurrence in numpy, with the input projection done for all rows in one matmul, the r and z biases summed once
-and every intermediate written into preallocated buffers, takes about half of that. The mirror holds numpy views of
+and every intermediate written into buffers allocated once per call, takes about half of that. The mirror holds numpy views of
 the torch parameters (no copies), so it never acts on stale weights.
 """
 
@@ -41,7 +41,6 @@ class NumpyTaskEncoder:
             task_encoder.log_var.bias,
         )
         self._key: tuple | None = None
-        self._buffers: dict[int, tuple[np.ndarray, ...]] = {}
 
     @staticmethod
     def supports(device: th.device) -> bool:
@@ -63,20 +62,18 @@ class NumpyTaskEncoder:
         self._b_ih, self._b_hh = b_ih[:, None], b_hh[:, None]
         self._heads = ((w_mu, b_mu[:, None]), (w_lv, b_lv[:, None]))
         self._hidden = w_hh.shape[1]
-        self._buffers.clear()
         self._key = key
 
     def _work(self, batch: int) -> tuple[np.ndarray, ...]:
-        if batch not in self._buffers:
-            h = self._hidden
-            self._buffers[batch] = (
-                np.empty((h, batch), np.float32),  # h
-                np.empty((3 * h, batch), np.float32),  # W_hh h
-                np.empty((2 * h, batch), np.float32),  # r, z
-                np.empty((h, batch), np.float32),  # candidate n
-                np.empty((h, batch), np.float32),  # h - n
-            )
-        return self._buffers[batch]
+        # fresh per call (about 1 us): buffers kept on the object would be shared by threads acting at once
+        h = self._hidden
+        return (
+            np.empty((h, batch), np.float32),  # h
+            np.empty((3 * h, batch), np.float32),  # W_hh h
+            np.empty((2 * h, batch), np.float32),  # r, z
+            np.empty((h, batch), np.float32),  # candidate n
+            np.empty((h, batch), np.float32),  # h - n
+        )
 
     def encode(self, windows: np.ndarray, masks: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """
