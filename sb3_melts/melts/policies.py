@@ -234,6 +234,7 @@ class MeltsPolicy(SACPolicy):
             or th.is_grad_enabled()
             or observation.dtype != th.float32
             or not NumpyTaskEncoder.supports(observation.device)
+            or self.task_inference.context_encoder.gru.weight_hh_l0.dtype != th.float32
         ):
             return self.augment(observation, deterministic)
         if getattr(self, "_numpy_encoder", None) is None:
