@@ -133,7 +133,7 @@ def compare_returns(budget: int, task_inference_batch: int, seeds: int = 3) -> t
 def test_zero_shot_test_return_beats_sac_without_context() -> None:
     """Same budget (20k steps), nets and SAC settings, 3 seeds: MELTS's mean zero-shot return on the test tasks beats
     SB3 SAC, which cannot tell the tasks apart, by 5 (docs/envs.md: the best task-blind scripted policy gets -46.4, the
-    oracle -9.3). About 6 CPU minutes per MELTS seed, 10 minutes on 2 cores: too long for CI. Measured (seeds
+    oracle -9.3). About 6 CPU minutes per MELTS seed, 10 to 13 minutes on 2 cores: too long for CI. Measured (seeds
     0 / 1 / 2): -44.5 / -34.3 / -37.9 against SAC's -50.6 / -48.5 / -47.5. The cheaper budgets tried do not separate
     the two reliably (docs/sacmelts.md, "Learning signal")."""
     melts_returns, sac_returns = compare_returns(budget=20_000, task_inference_batch=128)
