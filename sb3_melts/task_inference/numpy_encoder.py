@@ -1,10 +1,10 @@
 """A numpy mirror of the context and task encoders, for inferring z while acting (a few windows at a time, on CPU).
 
 At batch 1 PyTorch's GRU spends most of its time in per-call and per-step dispatch, not in arithmetic: over one
-window of 16 rows at width 128 it takes about 0.3 ms on these cores, as long as SB3's whole SAC env step. The same
-recurrence in numpy, with the input projection done for all rows in one matmul, the r and z biases summed once
-and every intermediate written into buffers allocated once per call, takes about half of that. The mirror holds numpy views of
-the torch parameters (no copies), so it never acts on stale weights.
+window of 16 rows at width 128 it takes about 0.4 ms on these cores, most of SB3's whole SAC env step. The same
+recurrence in numpy takes about half of that: the input projection of all rows in one matmul, the r and z biases
+summed once, every intermediate written into buffers made once per call, and no recurrent matmul for the first
+row (h_0 = 0). The mirror holds numpy views of the torch parameters (no copies), so it never acts on stale weights.
 """
 
 from __future__ import annotations
