@@ -186,3 +186,37 @@ def test_resumed_sequential_stream_continues_its_phase():
     assert [e.unwrapped.phase for e in venv.envs] == [2, 2]
     (point,), _ = build_experiments(["--algo", "sac", "--env", "MeltsPoint-v0"])
     assert _continued_counters(point, 500) is point  # envs without a step counter are left alone
+
+
+def test_checkpoint_includes_the_gradient_steps_of_its_round(tmp_path):
+    """A checkpoint is taken after its round's gradient steps (at the next round's start, and when training ends):
+    the resumed run does the same gradient work as an uninterrupted one."""
+    from sb3_melts.common.checkpoint import CheckpointCallback
+
+    model = SAC(
+        "MlpPolicy",
+        "MeltsPoint-v0",
+        learning_starts=50,
+        train_freq=50,
+        gradient_steps=3,
+        batch_size=16,
+        policy_kwargs={"net_arch": [8]},
+        seed=0,
+        device="cpu",
+    )
+    updates_at: dict[int, int] = {}
+
+    class Record(CheckpointCallback):
+        def _on_rollout_start(self) -> None:
+            updates_at[self.model.num_timesteps] = self.model._n_updates
+            super()._on_rollout_start()
+
+    model.learn(300, callback=Record(100, str(tmp_path), keep=5))
+    saved = sorted(int(d.split("_")[1]) for d in os.listdir(tmp_path / "checkpoints") if d.startswith("ckpt_"))
+    assert saved == [100, 200, 300]
+    for steps in saved:
+        with open(tmp_path / "checkpoints" / f"ckpt_{steps}" / "state.pkl", "rb") as file:
+            n_updates = pickle.load(file)["n_updates"]
+        # every round up to `steps` has trained: (steps - learning_starts) / train_freq rounds of 3 steps
+        assert n_updates == 3 * (steps - 50) // 50, (steps, n_updates)
+        assert n_updates == updates_at.get(steps, model._n_updates)

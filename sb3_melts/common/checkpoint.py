@@ -239,9 +239,10 @@ class CheckpointCallback(BaseCallback):
     """
     Save a full checkpoint (:func:`save_checkpoint`) every ``save_freq`` environment steps.
 
-    The checkpoint is written at the end of a collection round (``_on_rollout_end``), when the newest
-    transitions are already in the replay buffer and the counters agree with it; the gradient steps of that
-    round are the only work a resumed run does differently (it starts with the next collection round).
+    The checkpoint is written at the start of the first collection round at or after each multiple of
+    ``save_freq`` (``_on_rollout_start``), when the previous round's transitions and its gradient steps are both done,
+    and once more when training ends. A resumed run starts with exactly the collection round the interrupted one was
+    about to start; only the interrupted episode differs (it cannot be restored mid-way, so a fresh one starts).
 
     :param save_freq: save every this many environment steps (over all envs)
     :param run_dir: the run directory
@@ -269,22 +270,30 @@ class CheckpointCallback(BaseCallback):
         self.extra_state = extra_state
         self.keep = keep
         self._next_save = save_freq
+        self._last_saved: int | None = None
 
     def _init_callback(self) -> None:
+        self._last_saved = self.model.num_timesteps  # a resumed run's starting point is its checkpoint
         self._next_save = (self.model.num_timesteps // self.save_freq + 1) * self.save_freq
 
     def _on_step(self) -> bool:
         return True
 
-    def _on_rollout_end(self) -> None:
-        if self.num_timesteps >= self._next_save:
-            self._next_save = (self.num_timesteps // self.save_freq + 1) * self.save_freq
+    def _on_rollout_start(self) -> None:
+        steps = self.model.num_timesteps
+        if steps >= self._next_save:
+            self._next_save = (steps // self.save_freq + 1) * self.save_freq
+            self.save()
+
+    def _on_training_end(self) -> None:
+        if self._last_saved != self.model.num_timesteps:
             self.save()
 
     def save(self) -> str:
         """Write a checkpoint now."""
         extra = self.extra_state() if callable(self.extra_state) else {}
         path = save_checkpoint(self.model, self.run_dir, meta=self.meta, extra=extra, keep=self.keep)
+        self._last_saved = self.model.num_timesteps
         if self.verbose >= 1:
-            print(f"Checkpoint at {self.num_timesteps} steps: {path}")
+            print(f"Checkpoint at {self.model.num_timesteps} steps: {path}")
         return path
