@@ -129,12 +129,12 @@ def test_acting_falls_back_to_torch_for_large_batches_and_gradients() -> None:
     policy.numpy_acting_max_batch = 2
     with th.no_grad():
         policy.acting_input(obs, deterministic=True)
-    assert getattr(policy, "_numpy_encoder", None) is None  # batch 4 > 2: torch
+    assert policy._numpy_encoder is None  # batch 4 > 2: torch
     policy.numpy_acting_max_batch = 8
     twin = copy.deepcopy(policy).double()  # float64 weights: torch, not the float32 mirror
     with th.no_grad():
         assert twin.acting_input(obs.double(), deterministic=True).dtype == th.float64
-    assert getattr(twin, "_numpy_encoder", None) is None
+    assert twin._numpy_encoder is None
     out = policy.acting_input(obs, deterministic=True)  # gradients on: torch, and they reach the encoder
     out.sum().backward()
     assert policy.task_inference.context_encoder.gru.weight_hh_l0.grad is not None

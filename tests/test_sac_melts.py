@@ -279,10 +279,18 @@ def test_bad_arguments(kwargs, match) -> None:
 
 def test_episode_row_subsample_trains_on_k_rows_per_window(tmp_path) -> None:
     model = tiny(reconstruction="episode", reconstruction_rows=5)
+    decoded: list[tuple[int, ...]] = []
+    decode = model.policy.task_inference.decode
+
+    def recording_decode(obs, actions, latents):
+        decoded.append(tuple(obs.shape))
+        return decode(obs, actions, latents)
+
+    model.policy.task_inference.decode = recording_decode
     model.learn(120)
-    assert model._n_task_inference_steps > 0
-    data = model.replay_buffer.sample_task_inference(8, reconstruction="episode", n_rows=model.reconstruction_rows)
-    assert data.observations.shape[1] == 5 and model.replay_buffer.max_episode_length > 5
+    assert decoded and model._n_task_inference_steps == len(decoded)
+    # every task-inference step decoded 5 rows per window of episodes longer than 5
+    assert {shape[1] for shape in decoded} == {5} and model.replay_buffer.max_episode_length > 5
     model.save(tmp_path / "model.zip")
     assert SACMelts.load(tmp_path / "model.zip", device="cpu").reconstruction_rows == 5
 

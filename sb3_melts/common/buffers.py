@@ -396,10 +396,7 @@ class MeltsReplayBuffer(ReplayBuffer):
             targets, target_mask = rows17, valid17
         else:
             length = self.max_episode_length if max_episode_steps is None else min(max_episode_steps, self.max_episode_length)
-            rows, target_mask = self.episode_indices(batch_inds, env_inds, max(length, 1))
-            if n_rows is not None and n_rows < rows.shape[1]:
-                rows, target_mask = self.subsample_rows(rows, target_mask, n_rows)
-            targets = self._gather(rows, env_inds, target_mask)
+            targets, target_mask = self._episode_rows(batch_inds, env_inds, max(length, 1), n_rows)
         task_ids = self.task_ids[batch_inds, env_inds] if self.store_task_ids else np.full(len(batch_inds), -1)
         # fresh arrays: share their memory with the tensors (on CPU) instead of copying them again
         rows17_t = self.to_torch(rows17, copy=False)
@@ -452,8 +449,12 @@ class MeltsReplayBuffer(ReplayBuffer):
         pick = np.argpartition(keys, n_rows - 1, axis=1)[:, :n_rows]
         return np.take_along_axis(rows, pick, axis=1), np.take_along_axis(valid, pick, axis=1)
 
-    def _episode_rows(self, batch_inds: np.ndarray, env_inds: np.ndarray, length: int) -> tuple[np.ndarray, np.ndarray]:
+    def _episode_rows(
+        self, batch_inds: np.ndarray, env_inds: np.ndarray, length: int, n_rows: int | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         rows, valid = self.episode_indices(batch_inds, env_inds, length)
+        if n_rows is not None and n_rows < length:
+            rows, valid = self.subsample_rows(rows, valid, n_rows)
         return self._gather(rows, env_inds, valid), valid
 
     def nbytes(self) -> int:

@@ -114,6 +114,7 @@ class MeltsPolicy(SACPolicy):
         # updates all of an optimizer's small tensors in one call: about 3x faster steps on CPU, same update rule
         self.encoder_optimizer = th.optim.Adam(self.task_inference.encoder_parameters(), lr=self.task_inference_lr, fused=True)
         self.decoder_optimizer = th.optim.Adam(self.task_inference.decoder_parameters(), lr=self.task_inference_lr, fused=True)
+        self._numpy_encoder: NumpyTaskEncoder | None = None  # made at the first numpy-path acting call
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
@@ -237,7 +238,7 @@ class MeltsPolicy(SACPolicy):
             or self.task_inference.context_encoder.gru.weight_hh_l0.dtype != th.float32
         ):
             return self.augment(observation, deterministic)
-        if getattr(self, "_numpy_encoder", None) is None:
+        if self._numpy_encoder is None:
             self._numpy_encoder = NumpyTaskEncoder(self.task_inference.context_encoder, self.task_inference.task_encoder)
         layout = self.layout
         flat = observation.numpy()
