@@ -14,7 +14,7 @@ from torch import nn
 import melts_envs  # noqa: F401  (registers the ids)
 from sb3_melts import SACMelts
 from sb3_melts.task_inference import TaskInferenceModel
-from sb3_melts.task_inference.numpy_encoder import NumpyTaskEncoder
+from sb3_melts.task_inference.numpy_encoder import NumpyEncoderStream, NumpyTaskEncoder
 
 
 def _model(hidden: int = 19, seed: int = 0) -> TaskInferenceModel:
@@ -123,21 +123,26 @@ def test_acting_uses_the_mirror_with_the_same_latents_and_draws() -> None:
     assert not np.allclose(got[:, -3:].numpy(), policy.acting_input(obs, deterministic=True)[:, -3:].detach().numpy())
 
 
-def test_acting_falls_back_to_torch_for_large_batches_and_gradients() -> None:
+def test_acting_falls_back_to_torch_for_large_batches_and_gradients(monkeypatch: pytest.MonkeyPatch) -> None:
     model, obs = _policy_and_obs()
     policy = model.policy
+    twin = copy.deepcopy(policy).double()  # float64 weights: torch, not the float32 mirror
+
+    def refuse(*args: object, **kwargs: object) -> None:
+        raise AssertionError("the numpy mirror was used")
+
+    monkeypatch.setattr(NumpyTaskEncoder, "encode", refuse)
     policy.numpy_acting_max_batch = 2
     with th.no_grad():
-        policy.acting_input(obs, deterministic=True)
-    assert policy._numpy_encoder is None  # batch 4 > 2: torch
+        policy.acting_input(obs, deterministic=True)  # batch 4 > 2: torch
     policy.numpy_acting_max_batch = 8
-    twin = copy.deepcopy(policy).double()  # float64 weights: torch, not the float32 mirror
     with th.no_grad():
         assert twin.acting_input(obs.double(), deterministic=True).dtype == th.float64
-    assert twin._numpy_encoder is None
     out = policy.acting_input(obs, deterministic=True)  # gradients on: torch, and they reach the encoder
     out.sum().backward()
     assert policy.task_inference.context_encoder.gru.weight_hh_l0.grad is not None
+    with th.no_grad(), pytest.raises(AssertionError, match="mirror was used"):
+        policy.acting_input(obs, deterministic=True)  # the spy works: batch 4 <= 8 takes the mirror
 
 
 def test_mirror_is_safe_to_share_between_threads() -> None:
@@ -171,3 +176,161 @@ def test_a_deep_copied_policy_acts_with_its_own_weights() -> None:
             twin.acting_input(obs, deterministic=True).numpy(), twin.augment(obs, deterministic=True).numpy(), atol=1e-5
         )
         assert not np.allclose(twin.acting_input(obs, True).numpy(), policy.acting_input(obs, True).numpy())
+
+
+# ---------------------------------------------------------------------------------------------- incremental stream
+def _stream_of_windows(model: TaskInferenceModel, n_streams: int, steps: int, length: int = 6, seed: int = 2):
+    """Per step, the (n_streams, length, row_dim) windows of n_streams envs, with resets and a padded episode start."""
+    rng = np.random.default_rng(seed)
+    rows = np.zeros((n_streams, length, model.row_dim), np.float32)
+    masks = np.zeros((n_streams, length), np.float32)
+    for t in range(steps):
+        for b in range(n_streams):
+            if rng.random() < 0.08:  # an episode start: the window is empty
+                rows[b], masks[b] = 0.0, 0.0
+                continue
+            rows[b, :-1], masks[b, :-1] = rows[b, 1:].copy(), masks[b, 1:].copy()
+            rows[b, -1], masks[b, -1] = rng.standard_normal(model.row_dim), 1.0
+        yield rows, masks  # the same arrays, changed in place, as a VecEnv hands out its buffers
+
+
+@pytest.mark.parametrize("n_streams", [1, 3])
+def test_stream_gives_the_full_windows_latents(n_streams: int) -> None:
+    model = _model()
+    mirror = NumpyTaskEncoder(model.context_encoder, model.task_encoder)
+    stream = NumpyEncoderStream(mirror, n_streams, lambda: 0)
+    rebuilds = 0
+    original = stream._rebuild
+
+    def counted(windows: np.ndarray) -> np.ndarray:
+        nonlocal rebuilds
+        rebuilds += 1
+        return original(windows)
+
+    stream._rebuild = counted  # type: ignore[method-assign]
+    for rows, masks in _stream_of_windows(model, n_streams, steps=120):
+        mu, log_var = stream.encode(rows, masks)
+        expected_mu, expected_log_var = mirror.encode(rows, masks)
+        np.testing.assert_allclose(mu, expected_mu, rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(log_var, expected_log_var, rtol=1e-5, atol=1e-6)
+    # it advanced most steps (about 8 % of windows start an episode) rather than rebuilding every window
+    assert 1 <= rebuilds <= 0.3 * 120
+
+
+def test_stream_reads_in_full_a_window_that_does_not_continue_its_stream() -> None:
+    model = _model()
+    mirror = NumpyTaskEncoder(model.context_encoder, model.task_encoder)
+    stream = NumpyEncoderStream(mirror, 2, lambda: 0)
+    steps = list(copy.deepcopy(w) for w in _stream_of_windows(model, 2, steps=10))
+    for rows, masks in steps[:5]:
+        stream.encode(rows, masks)
+    swapped = steps[5][0][::-1].copy(), steps[5][1][::-1].copy()  # the envs' rows in the other order
+    np.testing.assert_allclose(stream.encode(*swapped)[0], mirror.encode(*swapped)[0], rtol=1e-5, atol=1e-6)
+    # a window with no mask and one row changed in the middle
+    rows = steps[6][0].copy()
+    rows[1, 2] += 1.0
+    np.testing.assert_allclose(stream.encode(rows)[0], mirror.encode(rows)[0], rtol=1e-5, atol=1e-6)
+    with pytest.raises(ValueError, match="this stream encodes 2 windows per call, got 3"):
+        stream.encode(np.zeros((3, 6, model.row_dim), np.float32))
+    with pytest.raises(ValueError, match="n_streams must be >= 1"):
+        NumpyEncoderStream(mirror, 0, lambda: 0)
+
+
+def test_streaming_sees_the_policys_optimizer_steps_and_loaded_weights() -> None:
+    model, obs = _policy_and_obs(n=12)
+    policy = model.policy
+    ti = policy.task_inference
+    windows = obs[:, policy.layout.window_slice].reshape(-1, policy.context_size, policy.layout.row_dim)
+    masks = obs[:, policy.layout.mask_slice]
+
+    def check(step: th.Tensor) -> None:
+        with th.no_grad():
+            np.testing.assert_allclose(
+                policy.acting_input(step, True).numpy(), policy.augment(step, True).numpy(), rtol=1e-5, atol=1e-5
+            )
+
+    with policy.streaming(1):
+        assert policy._stream is not None
+        for t in range(4):
+            check(obs[t : t + 1])
+        for _ in range(2):  # the policy's own fused Adam: no parameter version changes, its step counter does
+            policy.encoder_optimizer.zero_grad()
+            ti.encode(windows, masks).mu.pow(2).sum().backward()
+            policy.encoder_optimizer.step()
+        check(obs[4:5])
+        shifted = {k: v + 0.5 for k, v in policy.state_dict().items() if k.startswith("task_inference.context_encoder")}
+        policy.load_state_dict(policy.state_dict() | shifted)
+        check(obs[5:6])
+        model.set_parameters(
+            {"policy": policy.state_dict() | {"task_inference.task_encoder.mu.bias": th.ones(3)}}, exact_match=False
+        )
+        check(obs[6:7])
+        with policy.streaming(2):  # nested: another stream for two envs, then the first one again
+            check(obs[7:9])
+        check(obs[7:8])
+    assert policy._stream is None
+
+
+def test_collection_acts_with_the_stream_on_the_windows_it_sees() -> None:
+    from stable_baselines3.common.env_util import make_vec_env
+
+    model = SACMelts(
+        "MlpPolicy",
+        make_vec_env("MeltsPoint-v0", n_envs=2, seed=0),
+        context_size=5,
+        latent_dim=3,
+        encoder_hidden_dim=12,
+        learning_starts=0,
+        train_freq=40,
+        gradient_steps=2,
+        task_inference_ratio=1.0,  # the encoder's weights change between rollouts
+        task_inference_batch_size=8,
+        batch_size=8,
+        policy_kwargs=dict(net_arch=[8]),
+        seed=0,
+        device="cpu",
+    )
+    seen: list[tuple[np.ndarray, np.ndarray]] = []  # (stream's mu, full windows' mu) at each acting step
+    encode = NumpyEncoderStream.encode
+
+    def spy(self: NumpyEncoderStream, windows: np.ndarray, masks: np.ndarray | None = None):
+        mu, log_var = encode(self, windows, masks)
+        seen.append((mu.copy(), self.encoder.encode(windows, masks)[0]))
+        return mu, log_var
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(NumpyEncoderStream, "encode", spy)
+        model.learn(200)  # episodes of 50 steps: resets inside the rollouts, and weights that change between them
+    assert len(seen) == model.num_timesteps // 2 == 120  # every acting step of both envs went through the stream
+    for mu, expected in seen:
+        np.testing.assert_allclose(mu, expected, rtol=1e-5, atol=1e-5)
+
+
+def test_sampled_latents_in_collection_are_reproducible_from_the_seed() -> None:
+    def run() -> np.ndarray:
+        model = SACMelts(
+            "MlpPolicy", "MeltsPoint-v0", context_size=4, latent_dim=2, encoder_hidden_dim=8, learning_starts=0,
+            train_freq=30, gradient_steps=1, task_inference_batch_size=8, batch_size=8,
+            policy_kwargs=dict(net_arch=[8]), seed=4, device="cpu",
+        )
+        model.learn(90)
+        return model.replay_buffer.actions[:90].copy()
+
+    first, second = run(), run()
+    np.testing.assert_array_equal(first, second)
+
+
+def test_stream_reads_whole_windows_when_the_weights_change_every_step() -> None:
+    model = _model()
+    mirror = NumpyTaskEncoder(model.context_encoder, model.task_encoder)
+    version = iter(range(10**6))
+    stream = NumpyEncoderStream(mirror, 2, lambda: next(version))  # new weights at every call
+    rebuilt = []
+    original = stream._rebuild
+    stream._rebuild = lambda windows: rebuilt.append(len(windows)) or original(windows)  # type: ignore[method-assign]
+    for rows, masks in _stream_of_windows(model, 2, steps=30):
+        with th.no_grad():
+            for p in model.encoder_parameters():
+                p.mul_(0.99)
+        np.testing.assert_allclose(stream.encode(rows, masks)[0], mirror.encode(rows, masks)[0], rtol=1e-5, atol=1e-6)
+    assert rebuilt == [2]  # the first call only: afterwards the whole windows are cheaper than n_w steps each time

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Hashable, Iterator, Sequence
+from contextlib import contextmanager
 from typing import Any, Literal
 
 import numpy as np
@@ -13,7 +14,7 @@ from stable_baselines3.sac.policies import SACPolicy
 
 from sb3_melts.common.wrappers import ContextLayout
 from sb3_melts.task_inference.model import Posterior, TaskInferenceModel
-from sb3_melts.task_inference.numpy_encoder import NumpyTaskEncoder
+from sb3_melts.task_inference.numpy_encoder import NumpyEncoderStream, NumpyTaskEncoder
 
 SAC_CONTEXTS = ("sample", "mean")
 NEXT_CONTEXTS = ("shifted", "exact", "same")
@@ -115,6 +116,8 @@ class MeltsPolicy(SACPolicy):
         self.encoder_optimizer = th.optim.Adam(self.task_inference.encoder_parameters(), lr=self.task_inference_lr, fused=True)
         self.decoder_optimizer = th.optim.Adam(self.task_inference.decoder_parameters(), lr=self.task_inference_lr, fused=True)
         self._numpy_encoder: NumpyTaskEncoder | None = None  # made at the first numpy-path acting call
+        self._stream: NumpyEncoderStream | None = None  # the one in use, inside streaming()
+        self._streams: dict[int, NumpyEncoderStream] = {}  # by n_envs, kept between blocks (rollouts)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
@@ -222,34 +225,93 @@ class MeltsPolicy(SACPolicy):
     def _predict(self, observation: th.Tensor, deterministic: bool = False) -> th.Tensor:  # type: ignore[override]
         return self.actor(self.acting_input(observation, deterministic), deterministic)
 
+    def _mirror(self) -> NumpyTaskEncoder:
+        if self._numpy_encoder is None:
+            self._numpy_encoder = NumpyTaskEncoder(self.task_inference.context_encoder, self.task_inference.task_encoder)
+        return self._numpy_encoder
+
+    def _encoder_weights_key(self) -> Hashable:
+        # changes with every write to the encoder's weights that torch counts (load_state_dict, set_parameters,
+        # optimizers without a fused kernel, new storage) and with every step of the encoder's own optimizer (its
+        # fused kernel leaves the parameters' version counters alone, but not its step counters)
+        params = self._mirror()._params
+        state = self.encoder_optimizer.state.get(params[1])
+        step = state.get("step") if state else None
+        return (
+            tuple(p.data_ptr() for p in params),
+            tuple(p._version for p in params),
+            None if step is None else (id(step), step._version),
+        )
+
+    @contextmanager
+    def streaming(self, n_envs: int) -> Iterator[None]:
+        """
+        Infer z incrementally while acting on ``n_envs`` envs, one step at a time.
+
+        Inside the block, acting on a batch of ``n_envs`` observations (on CPU, in float32, without gradient)
+        reuses the GRU states of each env's previous window
+        (:class:`~sb3_melts.task_inference.numpy_encoder.NumpyEncoderStream`): about 5x less encoder work per step
+        than reading the whole window again, the same z to float32 round-off. Row b of each batch must come from
+        env b; any window that does not continue the previous one (a reset, another env) is read in full, so a
+        mismatch costs time, never correctness. ``SACMelts`` collects its rollouts inside this block; the states are
+        kept from one block to the next, so a rollout of one step (``train_freq=1``) still reuses them when the
+        gradient steps in between left the encoder alone.
+
+        The states are rebuilt whenever the encoder's weights change through torch's counted writes or the
+        policy's encoder optimizer. Writes torch does not count (``p.data.copy_()``, another optimizer's fused
+        kernel) are not seen: do not make them inside the block.
+
+        :param n_envs: number of envs acted on together (a VecEnv's ``num_envs``)
+        """
+        previous = self._stream
+        stream = self._streams.get(n_envs)
+        if stream is None:
+            seed = int(th.randint(0, 2**62, ()).item())
+            stream = self._streams[n_envs] = NumpyEncoderStream(self._mirror(), n_envs, self._encoder_weights_key, seed)
+        self._stream = stream
+        try:
+            yield
+        finally:
+            self._stream = previous
+
     def acting_input(self, observation: th.Tensor, deterministic: bool = False) -> th.Tensor:
         """
-        ``augment`` for acting: the numpy encoder when it applies (CPU, no gradient, a small batch), else torch.
+        ``augment`` for acting: the numpy encoder when it applies (CPU, no gradient, a small batch or a batch of the
+        envs of :meth:`streaming`), else torch.
 
         :param observation: (B, flat_dim) ContextObservation vectors
         :param deterministic: use the mean latent
         :return: (B, obs_dim + latent_dim) ``[s, z]``
         """
+        stream = self._stream
+        batch = observation.shape[0]
+        streamed = stream is not None and batch == stream.n_streams
+        mirror = self._mirror()
         if (
-            observation.shape[0] > self.numpy_acting_max_batch
+            (batch > self.numpy_acting_max_batch and not streamed)
             or th.is_grad_enabled()
             or observation.dtype != th.float32
-            or not NumpyTaskEncoder.supports(observation.device)
-            or self.task_inference.context_encoder.gru.weight_hh_l0.dtype != th.float32
+            or observation.device.type != "cpu"
+            or mirror.dtype != th.float32
         ):
             return self.augment(observation, deterministic)
-        if self._numpy_encoder is None:
-            self._numpy_encoder = NumpyTaskEncoder(self.task_inference.context_encoder, self.task_inference.task_encoder)
         layout = self.layout
+        o = layout.obs_dim
         flat = observation.numpy()
-        window = flat[:, layout.window_slice].reshape(-1, layout.context_size, layout.row_dim)
-        mu, log_var = self._numpy_encoder.encode(window, flat[:, layout.mask_slice])
+        window = flat[:, layout.window_slice].reshape(batch, layout.context_size, layout.row_dim)
+        mu, log_var = (stream if streamed else mirror).encode(window, flat[:, layout.mask_slice])
+        out = np.empty((batch, o + self.latent_dim), np.float32)
+        out[:, :o] = flat[:, :o]
         if deterministic or self.sac_context == "mean":
-            z = mu
+            out[:, o:] = mu
         else:
-            # torch's generator, as the torch path draws it, so that SB3's seeding governs both
-            z = mu + np.exp(0.5 * log_var) * th.randn(mu.shape).numpy()
-        return th.from_numpy(np.concatenate([flat[:, : layout.obs_dim], z.astype(np.float32)], axis=1))
-
+            # a stream draws from its own generator, seeded from torch's when it starts; elsewhere torch's generator,
+            # as the torch path draws it. SB3's seeding governs both
+            noise = stream.normal(mu.shape) if streamed else th.randn(mu.shape).numpy()
+            np.multiply(log_var, 0.5, out=log_var)
+            np.exp(log_var, out=log_var)
+            np.multiply(log_var, noise, out=out[:, o:])
+            out[:, o:] += mu
+        return th.from_numpy(out)
 
 MlpPolicy = MeltsPolicy

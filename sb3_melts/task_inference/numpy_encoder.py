@@ -9,11 +9,63 @@ row (h_0 = 0). The mirror holds numpy views of the torch parameters (no copies),
 
 from __future__ import annotations
 
+from collections.abc import Callable, Hashable
+
 import numpy as np
 import torch as th
 from scipy.special import expit
 
 from sb3_melts.task_inference.encoders import ContextEncoder, TaskEncoder
+
+
+def _sigmoid(x: np.ndarray) -> np.ndarray:
+    # in place. On a few thousand floats 0.5 tanh(x / 2) + 0.5 is about 4x faster than scipy's expit; on a few
+    # hundred, expit's one call beats four
+    if x.size <= 1024:
+        return expit(x, out=x)
+    x *= 0.5
+    np.tanh(x, out=x)
+    x *= 0.5
+    x += 0.5
+    return x
+
+
+def _gru_cell(
+    w_hh: np.ndarray,
+    b_hn: np.ndarray,
+    hidden: np.ndarray,
+    inputs: np.ndarray,
+    out: np.ndarray,
+    gates: np.ndarray,
+) -> None:
+    """
+    One GRU step on column blocks, torch's gate order (r, z, n): ``out = n + z * (hidden - n)``.
+
+    Every intermediate lives in ``gates``: per step this touches a third of the memory of separate buffers, which
+    counts when the step runs between env steps, with cold caches.
+
+    :param w_hh: (3h, h) recurrent weights
+    :param b_hn: (h, 1, 1) recurrent bias of the candidate
+    :param hidden: (h, K, B) states; K blocks of B columns, viewable as (h, K * B)
+    :param inputs: (3h, K or 1, B) input side ``W_ih x + b_ih`` with ``b_hh`` added to its r and z rows; with one
+        block it is shared by all K blocks
+    :param out: (h, K, B) where the new states go; it may overlap ``hidden``: it is written last, from ``gates`` only
+    :param gates: a contiguous (3h, K, B) buffer
+    """
+    h = b_hn.shape[0]
+    two = 2 * h
+    np.matmul(w_hh, hidden.reshape(h, -1), out=gates.reshape(3 * h, -1))
+    rz, cand = gates[:two], gates[two:]
+    rz += inputs[:two]
+    _sigmoid(rz)
+    cand += b_hn
+    cand *= rz[:h]
+    cand += inputs[two:]
+    np.tanh(cand, out=cand)
+    diff = gates[:h]  # r is spent
+    np.subtract(hidden, cand, out=diff)
+    diff *= rz[h:]
+    np.add(cand, diff, out=out)
 
 
 class NumpyTaskEncoder:
@@ -42,6 +94,11 @@ class NumpyTaskEncoder:
         )
         self._key: tuple | None = None
 
+    @property
+    def dtype(self) -> th.dtype:
+        """dtype of the mirrored parameters (only float32 can be mirrored)"""
+        return self._params[1].dtype
+
     @staticmethod
     def supports(device: th.device) -> bool:
         """Whether the mirror can serve parameters on ``device`` (CPU only: elsewhere torch is the fast path)."""
@@ -64,16 +121,30 @@ class NumpyTaskEncoder:
         self._hidden = w_hh.shape[1]
         self._key = key
 
-    def _work(self, batch: int) -> tuple[np.ndarray, ...]:
-        # fresh per call (about 1 us): buffers kept on the object would be shared by threads acting at once
-        h = self._hidden
-        return (
-            np.empty((h, batch), np.float32),  # h
-            np.empty((3 * h, batch), np.float32),  # W_hh h
-            np.empty((2 * h, batch), np.float32),  # r, z
-            np.empty((h, batch), np.float32),  # candidate n
-            np.empty((h, batch), np.float32),  # h - n
-        )
+    def masked(self, windows: np.ndarray, masks: np.ndarray | None = None) -> np.ndarray:
+        """
+        :param windows: (B, T, row_dim) windows, oldest row first
+        :param masks: (B, T) 1 for real rows, or None
+        :return: the windows as float32 with masked rows zeroed, as the GRU reads them (checked shapes)
+        """
+        windows = np.asarray(windows, dtype=np.float32)
+        row_dim = self.context_encoder.row_dim
+        if windows.ndim != 3 or windows.shape[-1] != row_dim or windows.shape[1] < 1:
+            raise ValueError(f"windows must have shape (B, T >= 1, {row_dim}), got {tuple(windows.shape)}")
+        if masks is None:
+            return windows
+        masks = np.asarray(masks, dtype=np.float32)
+        if masks.shape != windows.shape[:2]:
+            raise ValueError(f"masks must have shape {windows.shape[:2]} to match the windows, got {masks.shape}")
+        return windows * masks[..., None]
+
+    def _input_side(self, rows: np.ndarray) -> np.ndarray:
+        # (3h, N) for N rows in one matmul; the r and z gates take b_ih + b_hh, the candidate b_in only (b_hn sits
+        # inside the reset product)
+        inputs = self._w_ih @ rows.T
+        inputs += self._b_ih
+        inputs[: 2 * self._hidden] += self._b_hh[: 2 * self._hidden]
+        return inputs
 
     def encode(self, windows: np.ndarray, masks: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """
@@ -82,47 +153,162 @@ class NumpyTaskEncoder:
         :return: mu and log_var, each (B, latent_dim)
         """
         self._refresh()
-        windows = np.asarray(windows, dtype=np.float32)
-        row_dim = self.context_encoder.row_dim
-        if windows.ndim != 3 or windows.shape[-1] != row_dim or windows.shape[1] < 1:
-            raise ValueError(f"windows must have shape (B, T >= 1, {row_dim}), got {tuple(windows.shape)}")
-        if masks is not None:
-            masks = np.asarray(masks, dtype=np.float32)
-            if masks.shape != windows.shape[:2]:
-                raise ValueError(f"masks must have shape {windows.shape[:2]} to match the windows, got {masks.shape}")
-            windows = windows * masks[..., None]
+        windows = self.masked(windows, masks)
         batch, length, row_dim = windows.shape
         h = self._hidden
         two = 2 * h
-        # the input side of every row in one matmul, then one contiguous (3h, batch) block per step; the r and z
-        # gates take b_ih + b_hh, the candidate b_in only (b_hn sits inside the reset product)
-        rows = windows.transpose(1, 0, 2).reshape(length * batch, row_dim)
-        inputs = self._w_ih @ rows.T
-        inputs += self._b_ih
-        inputs[:two] += self._b_hh[:two]
+        # the input side of every row at once, then one contiguous (3h, batch) block per step
+        inputs = self._input_side(windows.transpose(1, 0, 2).reshape(length * batch, row_dim))
         inputs = np.ascontiguousarray(inputs.reshape(3 * h, length, batch).transpose(1, 0, 2))
-        b_hn = self._b_hh[two:]
-        hidden, gates, rz, cand, diff = self._work(batch)
+        b_hn = self._b_hh[two:, :, None]
+        # fresh per call (about 1 us): buffers kept on the object would be shared by threads acting at once
+        gates = np.empty((3 * h, 1, batch), np.float32)
+        hidden = np.empty((h, 1, batch), np.float32)
         # the first step starts from h = 0, so W_hh h = 0: h_1 = (1 - z) * tanh(x_n + r * b_hn)
-        first = inputs[0]
-        expit(first[:two], out=rz)
+        first = inputs[0][:, None]
+        rz, cand = gates[:two], gates[two:]
+        np.copyto(rz, first[:two])
+        _sigmoid(rz)
         np.multiply(rz[:h], b_hn, out=cand)
         cand += first[two:]
         np.tanh(cand, out=cand)
-        np.multiply(rz[h:], cand, out=diff)
-        np.subtract(cand, diff, out=hidden)
+        np.multiply(rz[h:], cand, out=hidden)
+        np.subtract(cand, hidden, out=hidden)
         for step in inputs[1:]:
-            np.matmul(self._w_hh, hidden, out=gates)
-            np.add(step[:two], gates[:two], out=rz)
-            expit(rz, out=rz)
-            np.add(gates[two:], b_hn, out=cand)
-            cand *= rz[:h]
-            cand += step[two:]
-            np.tanh(cand, out=cand)
-            # h' = (1 - z) * n + z * h = n + z * (h - n)
-            np.subtract(hidden, cand, out=diff)
-            diff *= rz[h:]
-            np.add(cand, diff, out=hidden)
+            _gru_cell(self._w_hh, b_hn, hidden, step[:, None], hidden, gates)
+        return self._heads_of(hidden[:, 0])
+
+    def _heads_of(self, hidden: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         features = np.maximum(hidden, 0.0)
         (w_mu, b_mu), (w_lv, b_lv) = self._heads
         return (w_mu @ features + b_mu).T, (w_lv @ features + b_lv).T
+
+
+class NumpyEncoderStream:
+    """
+    z for ``n_streams`` sliding windows (one per env of an acting loop), advanced by one row per step.
+
+    The GRU starts from ``h_0 = 0`` at the oldest row of each window, so a new window cannot reuse the last
+    window's final state. It can reuse its *suffix* states: ``S_k``, the GRU state after reading the last k rows
+    of the window, for k = 1 .. n_w. When the new window is the old one shifted by one row plus a new row x,
+    ``S'_k = cell(S_{k-1}, x)`` (``S_0 = 0``), and ``S'_{n_w}`` is exactly the full window's state. One step is then
+    one (3h x h) @ (h x n_w) matmul and one set of gate ops, instead of n_w - 1 dependent matrix-vector products
+    each with its own gate ops: about 5x less time at batch 1.
+
+    Every call checks, per stream, that the new (masked) window is the stored one shifted by one row; any other
+    window (an episode start, a reset, another env) is rebuilt from its rows, so the result never depends on what
+    was seen before, only on the window and the weights (to float32 round-off). The suffix states are rebuilt too
+    when ``weights_key()`` changes; weights that change every few calls are served by reading whole windows.
+    Not thread-safe: one stream per acting loop.
+
+    :param encoder: the numpy mirror whose weights are used
+    :param n_streams: number of windows per call (the VecEnv's ``num_envs``)
+    :param weights_key: a cheap value that changes whenever the encoder's weights do
+    :param seed: seed of :meth:`normal`'s generator
+    """
+
+    #: weights that last fewer calls than this are not worth rebuilding the suffix states for
+    min_calls_per_weights: int = 4
+
+    def __init__(
+        self, encoder: NumpyTaskEncoder, n_streams: int, weights_key: Callable[[], Hashable], seed: int | None = None
+    ) -> None:
+        if n_streams < 1:
+            raise ValueError(f"n_streams must be >= 1, got {n_streams}")
+        self.encoder = encoder
+        self.n_streams = int(n_streams)
+        self._weights_key = weights_key
+        self._key: Hashable | None = None
+        self._calls = self.min_calls_per_weights  # calls since the weights last changed
+        self._windows: np.ndarray | None = None  # the last masked windows, (B, n_w, row_dim)
+        self._states: np.ndarray | None = None  # (h, n_w + 1, B): block k holds S_k, block 0 stays 0
+        self._gates: dict[int, np.ndarray] = {}  # the cell's buffer, by batch (one loop per stream)
+        self._rng = np.random.default_rng(seed)
+
+    def normal(self, shape: tuple[int, ...]) -> np.ndarray:
+        """
+        :param shape: shape of the draw
+        :return: float32 standard normal noise for sampling z (about 4x cheaper than a torch draw per step)
+        """
+        return self._rng.standard_normal(shape, dtype=np.float32)
+
+    def reset(self) -> None:
+        """Forget every window: the next call rebuilds all of them."""
+        self._key = None
+        self._calls = self.min_calls_per_weights
+        self._windows = None
+        self._states = None
+
+    def encode(self, windows: np.ndarray, masks: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """
+        :param windows: (n_streams, n_w, row_dim) float32 windows, oldest row first; row b continues stream b
+        :param masks: (n_streams, n_w) 1 for real rows, or None
+        :return: mu and log_var, each (n_streams, latent_dim)
+        """
+        encoder = self.encoder
+        given = windows
+        windows = encoder.masked(windows, masks)
+        if windows is given:
+            windows = windows.copy()  # kept for the next call's check, so the caller may reuse its array
+        if windows.shape[0] != self.n_streams:
+            raise ValueError(f"this stream encodes {self.n_streams} windows per call, got {windows.shape[0]}")
+        key = self._weights_key()
+        if key != self._key:
+            # new weights: the suffix states must be read again (n_w steps at once, about 3x one full window). When
+            # the weights change every few steps, reading each whole window is cheaper
+            frequent = self._calls < self.min_calls_per_weights
+            self._key, self._calls, self._states = key, 0, None
+            self._snapshot()
+            if frequent:
+                self._calls += 1
+                self._windows = None
+                return encoder.encode(windows)
+        self._calls += 1
+        last = self._windows
+        if self._states is None or last is None or last.shape != windows.shape:
+            self._states = self._rebuild(windows)
+        else:
+            self._advance(self._states, windows[:, -1])
+            # windows that do not continue their stream (an episode start) are rebuilt from their rows
+            continued = (windows[:, :-1] == last[:, 1:]).all(axis=(1, 2))
+            if not continued.all():
+                fresh = np.flatnonzero(~continued)
+                self._states[:, :, fresh] = self._rebuild(windows[fresh])
+        self._windows = windows
+        features = np.maximum(self._states[:, -1], 0.0)
+        heads = self._w_heads @ features
+        heads += self._b_heads
+        latent = heads.shape[0] // 2
+        return heads[:latent].T, heads[latent:].T
+
+    def _snapshot(self) -> None:
+        # the states are only valid for one set of weights (weights_key), so sums and stacks of the parameters can be
+        # made once per set instead of at every step
+        encoder = self.encoder
+        encoder._refresh()
+        h = encoder._hidden
+        self._b_in = encoder._b_ih.copy()
+        self._b_in[: 2 * h] += encoder._b_hh[: 2 * h]
+        self._b_hn = encoder._b_hh[2 * h :, :, None].copy()
+        (w_mu, b_mu), (w_lv, b_lv) = encoder._heads
+        self._w_heads = np.concatenate([w_mu, w_lv])
+        self._b_heads = np.concatenate([b_mu, b_lv])
+
+    def _rebuild(self, windows: np.ndarray) -> np.ndarray:
+        # reading the rows in order sets S_k right for every k <= rows read: after n_w rows, all of them
+        batch, length, _ = windows.shape
+        states = np.zeros((self.encoder._hidden, length + 1, batch), np.float32)
+        for j in range(length):
+            self._advance(states, windows[:, j])
+        return states
+
+    def _advance(self, states: np.ndarray, rows: np.ndarray) -> None:
+        # S'_k = cell(S_{k-1}, x) for k = 1 .. n_w in one call: blocks 0 .. n_w - 1 in, 1 .. n_w out
+        encoder = self.encoder
+        h, blocks, batch = states.shape
+        gates = self._gates.get(batch)
+        if gates is None or gates.shape[1] != blocks - 1:
+            gates = self._gates[batch] = np.empty((3 * h, blocks - 1, batch), np.float32)
+        inputs = encoder._w_ih @ rows.T
+        inputs += self._b_in
+        _gru_cell(encoder._w_hh, self._b_hn, states[:, :-1], inputs[:, None, :], states[:, 1:], gates)
