@@ -10,6 +10,7 @@ during ``learn()`` and writes tensorboard scalars, ``eval.csv``, ``eval_tasks.cs
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import itertools
 import math
@@ -150,43 +151,53 @@ def run_episodes_batched(
     :return: one :class:`EpisodeResult` per task, in order
     """
     results: list[EpisodeResult] = []
+    streaming = getattr(getattr(model, "policy", None), "streaming", None)  # SACMelts: z reuses the last window's work
     for chunk in range(0, len(tasks), len(envs)):
         chunk_tasks, chunk_seeds = tasks[chunk : chunk + len(envs)], seeds[chunk : chunk + len(envs)]
         n = len(chunk_tasks)
-        obs = [envs[k].reset(seed=chunk_seeds[k], options={"task": chunk_tasks[k]})[0] for k in range(n)]
-        rewards: list[list[float]] = [[] for _ in range(n)]
-        base_ids: list[list[int]] = [[] for _ in range(n)]
-        switches: list[list[int]] = [[] for _ in range(n)]
-        observations: list[list[np.ndarray]] = [[] for _ in range(n)]
-        active = list(range(n))
-        while active:
-            batch = np.stack([np.asarray(obs[k]) for k in active])
-            if keep_observations:
-                for k in active:
-                    observations[k].append(np.asarray(obs[k]).copy())
-            actions, _ = model.predict(batch, deterministic=deterministic)
-            still = []
-            for row, k in enumerate(active):
-                obs[k], reward, terminated, truncated, info = envs[k].step(actions[row])
-                if info.get("task_switched", False):
-                    switches[k].append(len(rewards[k]))
-                rewards[k].append(float(reward))
-                base_ids[k].append(int(info.get("base_task_id", -1)))
-                if not (terminated or truncated):
-                    still.append(k)
-            active = still
-        for k in range(n):
-            results.append(
-                EpisodeResult(
-                    episode_return=float(np.sum(rewards[k])),
-                    length=len(rewards[k]),
-                    rewards=np.asarray(rewards[k]),
-                    base_task_ids=np.asarray(base_ids[k], dtype=np.int64),
-                    switch_steps=switches[k],
-                    observations=np.stack(observations[k]) if keep_observations and observations[k] else None,
-                )
-            )
+        with streaming(n) if callable(streaming) else contextlib.nullcontext():
+            results.extend(_run_chunk(model, envs[:n], chunk_tasks, chunk_seeds, deterministic, keep_observations))
     return results
+
+
+def _run_chunk(
+    model: Any, envs: list[gym.Env], tasks: list[Any], seeds: list[int], deterministic: bool, keep_observations: bool
+) -> list[EpisodeResult]:
+    # one episode per env, in lock-step
+    n = len(tasks)
+    obs = [envs[k].reset(seed=seeds[k], options={"task": tasks[k]})[0] for k in range(n)]
+    rewards: list[list[float]] = [[] for _ in range(n)]
+    base_ids: list[list[int]] = [[] for _ in range(n)]
+    switches: list[list[int]] = [[] for _ in range(n)]
+    observations: list[list[np.ndarray]] = [[] for _ in range(n)]
+    active = list(range(n))
+    while active:
+        batch = np.stack([np.asarray(obs[k]) for k in active])
+        if keep_observations:
+            for k in active:
+                observations[k].append(np.asarray(obs[k]).copy())
+        actions, _ = model.predict(batch, deterministic=deterministic)
+        still = []
+        for row, k in enumerate(active):
+            obs[k], reward, terminated, truncated, info = envs[k].step(actions[row])
+            if info.get("task_switched", False):
+                switches[k].append(len(rewards[k]))
+            rewards[k].append(float(reward))
+            base_ids[k].append(int(info.get("base_task_id", -1)))
+            if not (terminated or truncated):
+                still.append(k)
+        active = still
+    return [
+        EpisodeResult(
+            episode_return=float(np.sum(rewards[k])),
+            length=len(rewards[k]),
+            rewards=np.asarray(rewards[k]),
+            base_task_ids=np.asarray(base_ids[k], dtype=np.int64),
+            switch_steps=switches[k],
+            observations=np.stack(observations[k]) if keep_observations and observations[k] else None,
+        )
+        for k in range(n)
+    ]
 
 
 @dataclass

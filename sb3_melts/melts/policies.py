@@ -54,6 +54,8 @@ class MeltsPolicy(SACPolicy):
 
     #: largest batch for which acting uses the numpy encoder (beyond it PyTorch's batched GRU is faster)
     numpy_acting_max_batch: int = 8
+    #: most envs for which :meth:`streaming` uses its incremental encoder (at 64 PyTorch's GRU is as fast)
+    numpy_streaming_max_envs: int = 32
 
     def __init__(
         self,
@@ -285,7 +287,7 @@ class MeltsPolicy(SACPolicy):
         """
         stream = self._stream
         batch = observation.shape[0]
-        streamed = stream is not None and batch == stream.n_streams
+        streamed = stream is not None and batch == stream.n_streams <= self.numpy_streaming_max_envs
         mirror = self._mirror()
         if (
             (batch > self.numpy_acting_max_batch and not streamed)
