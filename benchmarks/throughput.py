@@ -14,6 +14,7 @@ FLOP count and GFLOP/s of one task-inference step.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import datetime
 import os
 import platform
@@ -22,6 +23,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch as th
 
 import melts_envs  # noqa: F401
@@ -89,24 +91,34 @@ def gru_pass_time(model: SACMelts, batch: int, repeats: int = 5) -> float:
     return statistics.median(times)
 
 
-def acting_latent_time(model: SACMelts, repeats: int = 2000) -> tuple[float, float]:
-    """Seconds to infer z for one observation when acting: the numpy mirror (the default) and torch's GRU."""
-    obs = th.as_tensor(model.get_env().reset(), dtype=th.float32)
+def acting_latent_time(model: SACMelts, steps: int = 2000) -> tuple[float, float, float]:
+    """
+    Seconds to infer z for one observation when acting, on the windows of a random-action rollout: the incremental
+    stream that collection uses, the numpy mirror over the whole window, and torch's GRU.
+    """
+    env = model.get_env()
+    obs = [env.reset()]
+    for _ in range(steps - 1):
+        obs.append(env.step(np.array([env.action_space.sample()]))[0])
+    tensors = [th.as_tensor(o, dtype=th.float32) for o in obs]
     policy = model.policy
     out, default = [], policy.numpy_acting_max_batch
-    for limit in (default, 0):
-        policy.numpy_acting_max_batch = limit
-        with th.no_grad():
-            policy.acting_input(obs)
-            start = time.perf_counter()
-            for _ in range(repeats):
-                policy.acting_input(obs)
-            out.append((time.perf_counter() - start) / repeats)
+    with th.no_grad():
+        for mode in ("stream", "numpy", "torch"):
+            policy.numpy_acting_max_batch = 0 if mode == "torch" else default
+            with policy.streaming(1) if mode == "stream" else contextlib.nullcontext():
+                policy.acting_input(tensors[0])
+                start = time.perf_counter()
+                for o in tensors:
+                    policy.acting_input(o)
+                out.append((time.perf_counter() - start) / len(tensors))
     policy.numpy_acting_max_batch = default
-    return out[0], out[1]
+    return out[0], out[1], out[2]
 
 
-def multi_env_collection(kwargs: dict[str, Any], common: dict[str, Any], steps: int, n_envs: int = 4) -> tuple[float, float]:
+def multi_env_collection(
+    kwargs: dict[str, Any], common: dict[str, Any], steps: int, n_envs: int = 4, rounds: int = 5
+) -> tuple[float, float]:
     """Collection cost per env step with a DummyVecEnv of n_envs (the GRU then runs on n_envs windows at once)."""
     from stable_baselines3.common.env_util import make_vec_env
 
@@ -114,7 +126,7 @@ def multi_env_collection(kwargs: dict[str, Any], common: dict[str, Any], steps: 
     melts = SACMelts("MlpPolicy", melts_env, **{**kwargs, "train_freq": 1, "gradient_steps": 0})
     sac = SAC("MlpPolicy", sac_env, **common, gradient_steps=0, policy_kwargs=kwargs["policy_kwargs"])
     out_melts, out_sac = [], []
-    for _ in range(2):
+    for _ in range(rounds):
         out_melts.append(collection_time(melts, steps * n_envs))
         out_sac.append(collection_time(sac, steps * n_envs))
     return min(out_melts), min(out_sac)
@@ -152,6 +164,7 @@ def main() -> None:
     parser.add_argument("--scale", type=int, default=16, help="fraction 1/scale of a 16,000-step epoch")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--collection-steps", type=int, default=2000)
+    parser.add_argument("--rounds", type=int, default=5, help="alternated collection rounds; the best of each is kept")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-write", action="store_true")
     args = parser.parse_args()
@@ -178,7 +191,7 @@ def main() -> None:
         # collection only (also fills the buffers past the task-inference batch), same steps for both, alternated
         # and the best of the rounds kept: other jobs share these cores
         coll_melts, coll_sac = [], []
-        for _ in range(2):
+        for _ in range(args.rounds):
             coll_melts.append(collection_time(melts, args.collection_steps))
             coll_sac.append(collection_time(sac, args.collection_steps))
         coll_melts, coll_sac = min(coll_melts), min(coll_sac)
@@ -216,7 +229,7 @@ def main() -> None:
             sac_step_melts=sac_step_melts,
             sac_step_sb3=sac_step_sb3,
             context=min(contexts),
-            coll4=multi_env_collection(kwargs, common, args.collection_steps // 4),
+            coll4=multi_env_collection(kwargs, common, args.collection_steps // 4, rounds=args.rounds),
             acting=acting_latent_time(melts),
             hidden=ti.hidden_dim,
             ti_batch=kwargs["task_inference_batch_size"],
@@ -240,8 +253,8 @@ def main() -> None:
             f"ratio {coll_melts / coll_sac:.2f} (target <= 1.5)"
         )
         print(
-            f"  z for one observation when acting: numpy {1e3 * r['acting'][0]:.3f} ms, "
-            f"torch GRU {1e3 * r['acting'][1]:.3f} ms"
+            f"  z for one observation when acting: stream {1e3 * r['acting'][0]:.3f} ms, "
+            f"numpy whole window {1e3 * r['acting'][1]:.3f} ms, torch GRU {1e3 * r['acting'][2]:.3f} ms"
         )
         coll4 = r["coll4"]
         print(
@@ -281,13 +294,14 @@ def write_results(args: argparse.Namespace, env_steps: int, sac_steps: int, repo
     lines += [
         "",
         "SAC steps timed alone (32 steps, alternated with SB3's and with the GRU pass, best of 3 rounds); collection timed "
-        "as learn() without gradient steps (best of 2 alternated rounds), 1 env and a DummyVecEnv of 4. Acting infers z with "
-        "the numpy mirror of the encoder (batches up to 8 on CPU); the last column times that against torch's GRU for one "
-        "observation.",
+        f"as learn() without gradient steps (best of {args.rounds} alternated rounds), 1 env and a DummyVecEnv of 4. "
+        "Collection infers z with the incremental stream (`MeltsPolicy.streaming`: each window reuses the GRU states "
+        "of the previous one); the last column times one z on a rollout's windows: stream, numpy mirror over the whole "
+        "window, torch's GRU.",
         "",
         "| preset | SAC step SACMelts (ms) | of which z, z' (ms) | SB3 SAC step (ms) | GRU pass, 2 x 256 windows (ms) | "
         "target SB3 + 1.2 GRU (ms) | collection / env step SACMelts vs SB3 (ms) | ratio (target <= 1.5) | "
-        "same, 4 envs | ratio | z per acting step, numpy vs torch (ms) |",
+        "same, 4 envs | ratio | z per acting step, stream / numpy / torch (ms) |",
         "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
     ]
     for name, r in report.items():
@@ -298,7 +312,7 @@ def write_results(args: argparse.Namespace, env_steps: int, sac_steps: int, repo
             f"{1e3 * r['gru']:.1f} | {1e3 * budget:.1f} ({'met' if r['sac_step_melts'] <= budget else 'missed'}) | "
             f"{1e3 * r['coll_melts']:.3f} vs {1e3 * r['coll_sac']:.3f} | {r['coll_melts'] / r['coll_sac']:.2f} | "
             f"{1e3 * r['coll4'][0]:.3f} vs {1e3 * r['coll4'][1]:.3f} | {r['coll4'][0] / r['coll4'][1]:.2f} | "
-            f"{1e3 * r['acting'][0]:.3f} vs {1e3 * r['acting'][1]:.3f} |"
+            f"{1e3 * r['acting'][0]:.3f} / {1e3 * r['acting'][1]:.3f} / {1e3 * r['acting'][2]:.3f} |"
         )
     lines += [
         "",

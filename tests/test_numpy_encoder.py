@@ -184,7 +184,7 @@ def _stream_of_windows(model: TaskInferenceModel, n_streams: int, steps: int, le
     rng = np.random.default_rng(seed)
     rows = np.zeros((n_streams, length, model.row_dim), np.float32)
     masks = np.zeros((n_streams, length), np.float32)
-    for t in range(steps):
+    for _ in range(steps):
         for b in range(n_streams):
             if rng.random() < 0.08:  # an episode start: the window is empty
                 rows[b], masks[b] = 0.0, 0.0
@@ -309,9 +309,19 @@ def test_collection_acts_with_the_stream_on_the_windows_it_sees() -> None:
 def test_sampled_latents_in_collection_are_reproducible_from_the_seed() -> None:
     def run() -> np.ndarray:
         model = SACMelts(
-            "MlpPolicy", "MeltsPoint-v0", context_size=4, latent_dim=2, encoder_hidden_dim=8, learning_starts=0,
-            train_freq=30, gradient_steps=1, task_inference_batch_size=8, batch_size=8,
-            policy_kwargs=dict(net_arch=[8]), seed=4, device="cpu",
+            "MlpPolicy",
+            "MeltsPoint-v0",
+            context_size=4,
+            latent_dim=2,
+            encoder_hidden_dim=8,
+            learning_starts=0,
+            train_freq=30,
+            gradient_steps=1,
+            task_inference_batch_size=8,
+            batch_size=8,
+            policy_kwargs=dict(net_arch=[8]),
+            seed=4,
+            device="cpu",
         )
         model.learn(90)
         return model.replay_buffer.actions[:90].copy()

@@ -316,4 +316,5 @@ class MeltsPolicy(SACPolicy):
             out[:, o:] += mu
         return th.from_numpy(out)
 
+
 MlpPolicy = MeltsPolicy
