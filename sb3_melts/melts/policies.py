@@ -31,7 +31,9 @@ class MeltsPolicy(SACPolicy):
     ``predict`` needs only the observation: z is inferred from the window inside it. When acting on CPU with at most
     ``numpy_acting_max_batch`` observations and no gradient, z comes from a numpy mirror of the encoder
     (:class:`~sb3_melts.task_inference.numpy_encoder.NumpyTaskEncoder`: the same numbers to float32 round-off, about
-    half the time of PyTorch's GRU at batch 1); set the attribute to 0 to always use torch.
+    half the time of PyTorch's GRU at batch 1); set the attribute to 0 to always use torch. Inside
+    :meth:`streaming` (``SACMelts`` collects its rollouts there) z comes from an incremental version that reuses
+    each env's previous window: about a third of the mirror's time again.
 
     :param observation_space: the wrapped observation space
     :param action_space: action space (Box)
@@ -252,8 +254,8 @@ class MeltsPolicy(SACPolicy):
 
         Inside the block, acting on a batch of ``n_envs`` observations (on CPU, in float32, without gradient)
         reuses the GRU states of each env's previous window
-        (:class:`~sb3_melts.task_inference.numpy_encoder.NumpyEncoderStream`): about 5x less encoder work per step
-        than reading the whole window again, the same z to float32 round-off. Row b of each batch must come from
+        (:class:`~sb3_melts.task_inference.numpy_encoder.NumpyEncoderStream`): about a third of the time of reading
+        the whole window again, the same z to float32 round-off. Row b of each batch must come from
         env b; any window that does not continue the previous one (a reset, another env) is read in full, so a
         mismatch costs time, never correctness. ``SACMelts`` collects its rollouts inside this block; the states are
         kept from one block to the next, so a rollout of one step (``train_freq=1``) still reuses them when the

@@ -5,6 +5,10 @@ window of 16 rows at width 128 it takes about 0.4 ms on these cores, most of SB3
 recurrence in numpy takes about half of that: the input projection of all rows in one matmul, the r and z biases
 summed once, every intermediate written into buffers made once per call, and no recurrent matmul for the first
 row (h_0 = 0). The mirror holds numpy views of the torch parameters (no copies), so it never acts on stale weights.
+
+An acting loop sees each env's window move by one row per step. :class:`NumpyEncoderStream` keeps the GRU states of
+every suffix of the last window and advances them all with one batched step: about a third of the mirror's time
+(0.08 against 0.23 ms at width 128), with the same z.
 """
 
 from __future__ import annotations
@@ -193,7 +197,8 @@ class NumpyEncoderStream:
     of the window, for k = 1 .. n_w. When the new window is the old one shifted by one row plus a new row x,
     ``S'_k = cell(S_{k-1}, x)`` (``S_0 = 0``), and ``S'_{n_w}`` is exactly the full window's state. One step is then
     one (3h x h) @ (h x n_w) matmul and one set of gate ops, instead of n_w - 1 dependent matrix-vector products
-    each with its own gate ops: about 5x less time at batch 1.
+    each with its own gate ops: the same FLOPs in one BLAS call, about a third of :class:`NumpyTaskEncoder`'s time at
+    batch 1.
 
     Every call checks, per stream, that the new (masked) window is the stored one shifted by one row; any other
     window (an episode start, a reset, another env) is rebuilt from its rows, so the result never depends on what
