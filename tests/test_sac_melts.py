@@ -269,6 +269,7 @@ class ImageObsEnv(gym.Env):
         (dict(optimize_memory_usage=True), "optimize_memory_usage"),
         (dict(policy_kwargs=dict(latent_dim=5)), "Pass latent_dim to SACMelts directly"),
         (dict(reconstruction_rows=0), "reconstruction_rows must be an integer >= 1"),
+        (dict(decode_chunk_rows=0), "decode_chunk_rows must be an integer >= 1"),
         (dict(reconstruction="window", reconstruction_rows=8), "reconstruction_rows .* needs reconstruction='episode'"),
     ],
 )
@@ -293,6 +294,56 @@ def test_episode_row_subsample_trains_on_k_rows_per_window(tmp_path) -> None:
     assert {shape[1] for shape in decoded} == {5} and model.replay_buffer.max_episode_length > 5
     model.save(tmp_path / "model.zip")
     assert SACMelts.load(tmp_path / "model.zip", device="cpu").reconstruction_rows == 5
+
+
+@pytest.mark.parametrize("prior", ["gauss", "dpmm"])
+def test_chunked_decoding_gives_the_one_pass_gradients(prior) -> None:
+    """Decoding a few windows at a time (accumulated gradients) is the same step as the documented loss in one pass."""
+    from sb3_melts.task_inference.losses import task_inference_loss
+
+    model = tiny(reconstruction="episode", prior=prior, prior_fit_start=0, prior_fit_interval=40)
+    model.learn(200)  # episodes of 50 steps in the buffer, and a fitted DPMM
+    ti = model.policy.task_inference
+    th.manual_seed(1)
+    data = model.replay_buffer.sample_task_inference(32, reconstruction="episode")
+    assert data.target_masks.shape[1] == 50
+
+    def gradients(chunk_rows: int | None, reference: bool = False) -> tuple[list[th.Tensor], th.Tensor]:
+        model.policy.encoder_optimizer.zero_grad()
+        model.policy.decoder_optimizer.zero_grad()
+        posterior = ti.encode(data.contexts, data.context_masks)
+        z = posterior.mu + 0.1 * th.exp(0.5 * posterior.log_var)  # differentiable in both heads, no draw
+        kl = model.prior.kl(posterior.mu, posterior.log_var, z=z.detach())
+        if reference:
+            next_obs_pred, reward_pred = ti.decode(data.observations, data.actions, z)
+            loss = task_inference_loss(
+                next_obs_pred,
+                data.next_observations,
+                reward_pred,
+                data.rewards,
+                data.target_masks,
+                kl,
+                model.state_loss_weight,
+                model.reward_loss_weight,
+                model.kl_weight,
+            ).loss
+            loss.backward()
+        else:
+            model.decode_chunk_rows = chunk_rows
+            loss = model._task_inference_backward(data, z, kl).loss
+        return [p.grad.clone() for p in ti.parameters()], loss.detach()
+
+    expected, expected_loss = gradients(None, reference=True)
+    calls = []
+    decode = ti.decode
+    ti.decode = lambda *args: calls.append(args[0].shape[0]) or decode(*args)
+    for chunk_rows in (None, 120, 1):  # one pass; chunks of 2 windows; one window per chunk
+        calls.clear()
+        got, loss = gradients(chunk_rows)
+        assert calls == {None: [32], 120: [2] * 16, 1: [1] * 32}[chunk_rows]
+        th.testing.assert_close(loss, expected_loss, rtol=1e-5, atol=1e-6)
+        for g, e in zip(got, expected, strict=True):
+            th.testing.assert_close(g, e, rtol=1e-4, atol=1e-6)
 
 
 def test_bad_vec_envs() -> None:

@@ -28,7 +28,7 @@ from torch.nn import functional as F
 from sb3_melts.common.buffers import RECENCY_MODES, RECONSTRUCTIONS, MeltsReplayBuffer
 from sb3_melts.common.wrappers import ContextLayout, ContextObservation, check_context_compatible
 from sb3_melts.melts.policies import NEXT_CONTEXTS, SAC_CONTEXTS, MeltsPolicy
-from sb3_melts.task_inference.losses import task_inference_loss
+from sb3_melts.task_inference.losses import TaskInferenceLoss, reconstruction_errors
 from sb3_melts.task_inference.priors import KL_ASSIGNMENTS, PRIOR_NAMES, GaussianPrior, make_prior
 
 SelfSACMelts = TypeVar("SelfSACMelts", bound="SACMelts")
@@ -46,6 +46,10 @@ def _positive_int(name: str, value: Any, minimum: int = 1) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
         raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
     return int(value)
+
+
+def _optional_positive_int(name: str, value: Any) -> int | None:
+    return None if value is None else _positive_int(name, value)
 
 
 def _choice(name: str, value: Any, choices: tuple[str, ...]) -> str:
@@ -169,6 +173,10 @@ class SACMelts(SAC):
     :param reconstruction_rows: with ``reconstruction="episode"``, decode this many of the episode's transitions per
         window, drawn uniformly without replacement at each step (an unbiased estimate of the same per-window mean
         error, for a fraction of the decoder work on long episodes); ``None``: all of them, as the reference
+    :param decode_chunk_rows: decode at most about this many target rows at a time (whole windows per chunk),
+        accumulating the gradients: the same step, with the activations of one chunk alive instead of the whole
+        batch's (a reference step decodes 4,096 x 200 rows: about 6 GB of activations at once, and on CPU fresh
+        tensors of that size cost more in page faults than in arithmetic). ``None``: one pass
     :param state_loss_weight: weight of the next-state MSE (per dim) in the loss (the reference: 1/3)
     :param reward_loss_weight: weight of the reward MSE (the reference: 1/3)
     :param kl_weight: beta of the KL term (the reference: 5e-4)
@@ -227,6 +235,7 @@ class SACMelts(SAC):
         reconstruction: Literal["episode", "window"] = "episode",
         max_reconstruction_steps: int | None = None,
         reconstruction_rows: int | None = None,
+        decode_chunk_rows: int | None = 32_768,
         state_loss_weight: float = 1.0 / 3.0,
         reward_loss_weight: float = 1.0 / 3.0,
         kl_weight: float = 5e-4,
@@ -251,17 +260,15 @@ class SACMelts(SAC):
             raise ValueError(f"task_inference_ratio must be >= 0, got {task_inference_ratio}")
         self.task_inference_ratio = float(task_inference_ratio)
         self.reconstruction = _choice("reconstruction", reconstruction, RECONSTRUCTIONS)
-        if max_reconstruction_steps is not None:
-            max_reconstruction_steps = _positive_int("max_reconstruction_steps", max_reconstruction_steps)
-        self.max_reconstruction_steps = max_reconstruction_steps
-        if reconstruction_rows is not None:
-            reconstruction_rows = _positive_int("reconstruction_rows", reconstruction_rows)
-            if self.reconstruction != "episode":
-                raise ValueError(
-                    f"reconstruction_rows subsamples the episode's transitions: it needs reconstruction='episode', got "
-                    f"reconstruction={self.reconstruction!r} (whose targets are the window's own n_w + 1 rows)"
-                )
+        self.max_reconstruction_steps = _optional_positive_int("max_reconstruction_steps", max_reconstruction_steps)
+        reconstruction_rows = _optional_positive_int("reconstruction_rows", reconstruction_rows)
+        if reconstruction_rows is not None and self.reconstruction != "episode":
+            raise ValueError(
+                f"reconstruction_rows subsamples the episode's transitions: it needs reconstruction='episode', got "
+                f"reconstruction={self.reconstruction!r} (whose targets are the window's own n_w + 1 rows)"
+            )
         self.reconstruction_rows = reconstruction_rows
+        self.decode_chunk_rows = _optional_positive_int("decode_chunk_rows", decode_chunk_rows)
         weights = {"state_loss_weight": state_loss_weight, "reward_loss_weight": reward_loss_weight, "kl_weight": kl_weight}
         for name, weight in weights.items():
             if not weight >= 0:
@@ -485,22 +492,10 @@ class SACMelts(SAC):
             )
             posterior = model.encode(data.contexts, data.context_masks)
             z = model.sample(posterior)
-            next_obs_pred, reward_pred = model.decode(data.observations, data.actions, z)
             kl = self.prior.kl(posterior.mu, posterior.log_var, z=z.detach())
-            terms = task_inference_loss(
-                next_obs_pred,
-                data.next_observations,
-                reward_pred,
-                data.rewards,
-                data.target_masks,
-                kl,
-                state_weight=self.state_loss_weight,
-                reward_weight=self.reward_loss_weight,
-                kl_weight=self.kl_weight,
-            )
             self.policy.encoder_optimizer.zero_grad()
             self.policy.decoder_optimizer.zero_grad()
-            terms.loss.backward()
+            terms = self._task_inference_backward(data, z, kl)
             self.policy.encoder_optimizer.step()
             self.policy.decoder_optimizer.step()
 
@@ -519,6 +514,42 @@ class SACMelts(SAC):
             for key, value in zip(stats, means, strict=True):
                 self.logger.record(f"train/{key}", float(value))
         self.logger.record("train/task_inference_steps", self._n_task_inference_steps, exclude="tensorboard")
+
+    def _task_inference_backward(self, data: Any, z: th.Tensor, kl: th.Tensor) -> TaskInferenceLoss:
+        """
+        Gradients of the task-inference loss, decoding ``decode_chunk_rows`` target rows at a time.
+
+        The loss is a mean over windows of per-window terms, so it splits over chunks of whole windows: each chunk is
+        decoded and back-propagated into the decoders and into a detached copy of z, then the encoder gets z's
+        accumulated gradient and the KL's in one backward pass. The same gradients as one pass, up to float
+        summation order (tested).
+
+        :param data: a task-inference batch of the replay buffer
+        :param z: (B, latent_dim) latents, differentiable in the encoder
+        :param kl: (B,) KL to the prior
+        :return: the loss and its terms (detached)
+        """
+        model = self.task_inference
+        batch, length = data.target_masks.shape
+        per_chunk = batch if self.decode_chunk_rows is None else max(1, self.decode_chunk_rows // max(length, 1))
+        detached = z.detach().requires_grad_(True)
+        state_sum = th.zeros((), device=z.device)
+        reward_sum = th.zeros((), device=z.device)
+        for start in range(0, batch, per_chunk):
+            rows = slice(start, start + per_chunk)
+            next_obs_pred, reward_pred = model.decode(data.observations[rows], data.actions[rows], detached[rows])
+            state_errors, reward_errors = reconstruction_errors(
+                next_obs_pred, data.next_observations[rows], reward_pred, data.rewards[rows], data.target_masks[rows]
+            )
+            state_part, reward_part = state_errors.sum(), reward_errors.sum()
+            ((self.state_loss_weight * state_part + self.reward_loss_weight * reward_part) / batch).backward()
+            state_sum += state_part.detach()
+            reward_sum += reward_part.detach()
+        kl_mean = kl.mean()
+        th.autograd.backward([self.kl_weight * kl_mean, z], [None, detached.grad])
+        recon_state, recon_reward = state_sum / batch, reward_sum / batch
+        loss = self.state_loss_weight * recon_state + self.reward_loss_weight * recon_reward + self.kl_weight * kl_mean
+        return TaskInferenceLoss(loss.detach(), recon_state, recon_reward, kl_mean.detach())
 
     def _remember_latents(self, z: th.Tensor) -> None:
         if self.prior_name != "dpmm":

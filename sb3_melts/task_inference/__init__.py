@@ -5,7 +5,7 @@ Nothing here depends on SB3; :mod:`sb3_melts.melts` glues it to SAC.
 
 from sb3_melts.task_inference.decoders import TransitionDecoder
 from sb3_melts.task_inference.encoders import ContextEncoder, TaskEncoder, reparameterize
-from sb3_melts.task_inference.losses import TaskInferenceLoss, masked_mse, task_inference_loss
+from sb3_melts.task_inference.losses import TaskInferenceLoss, masked_mse, reconstruction_errors, task_inference_loss
 from sb3_melts.task_inference.model import Posterior, TaskInferenceModel
 from sb3_melts.task_inference.priors import DPMMPrior, GaussianPrior, kl_diag_gaussians, make_prior
 
@@ -21,6 +21,7 @@ __all__ = [
     "kl_diag_gaussians",
     "make_prior",
     "masked_mse",
+    "reconstruction_errors",
     "reparameterize",
     "task_inference_loss",
 ]

@@ -31,6 +31,20 @@ def masked_mse(prediction: th.Tensor, target: th.Tensor, mask: th.Tensor) -> th.
     return (error * mask).sum(dim=1) / mask.sum(dim=1).clamp_min(1.0)
 
 
+def reconstruction_errors(
+    next_obs_pred: th.Tensor, next_obs: th.Tensor, reward_pred: th.Tensor, rewards: th.Tensor, target_masks: th.Tensor
+) -> tuple[th.Tensor, th.Tensor]:
+    """
+    :param next_obs_pred: (B, L, obs_dim) predicted s'
+    :param next_obs: (B, L, obs_dim) true s'
+    :param reward_pred: (B, L) predicted r
+    :param rewards: (B, L) true r
+    :param target_masks: (B, L) real target rows
+    :return: per-window MSE of s' (averaged over the state dims) and of r, each (B,)
+    """
+    return masked_mse(next_obs_pred, next_obs, target_masks), masked_mse(reward_pred, rewards, target_masks)
+
+
 def task_inference_loss(
     next_obs_pred: th.Tensor,
     next_obs: th.Tensor,
@@ -60,8 +74,8 @@ def task_inference_loss(
     :param kl_weight: beta
     :return: the loss and its terms
     """
-    recon_state = masked_mse(next_obs_pred, next_obs, target_masks).mean()
-    recon_reward = masked_mse(reward_pred, rewards, target_masks).mean()
+    state_errors, reward_errors = reconstruction_errors(next_obs_pred, next_obs, reward_pred, rewards, target_masks)
+    recon_state, recon_reward = state_errors.mean(), reward_errors.mean()
     kl_mean = kl.mean()
     loss = state_weight * recon_state + reward_weight * recon_reward + kl_weight * kl_mean
     return TaskInferenceLoss(loss, recon_state, recon_reward, kl_mean)
