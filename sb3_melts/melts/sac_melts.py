@@ -175,8 +175,8 @@ class SACMelts(SAC):
         error, for a fraction of the decoder work on long episodes); ``None``: all of them, as the reference
     :param decode_chunk_rows: decode at most about this many target rows at a time (whole windows per chunk),
         accumulating the gradients: the same step, with the activations of one chunk alive instead of the whole
-        batch's (a reference step decodes 4,096 x 200 rows: about 6 GB of activations at once, and on CPU fresh
-        tensors of that size cost more in page faults than in arithmetic). ``None``: one pass
+        batch's (a reference step decodes 4,096 x 200 rows: a 5 GB peak in one pass, 1.5 GB in chunks, and on CPU
+        fresh tensors of that size cost more in page faults than in arithmetic). ``None``: one pass
     :param state_loss_weight: weight of the next-state MSE (per dim) in the loss (the reference: 1/3)
     :param reward_loss_weight: weight of the reward MSE (the reference: 1/3)
     :param kl_weight: beta of the KL term (the reference: 5e-4)
