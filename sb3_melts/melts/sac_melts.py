@@ -25,7 +25,7 @@ from stable_baselines3.common.utils import polyak_update
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper
 from torch.nn import functional as F
 
-from sb3_melts.common.buffers import RECENCY_MODES, RECONSTRUCTIONS, MeltsReplayBuffer
+from sb3_melts.common.buffers import RECENCY_MODES, RECONSTRUCTIONS, MeltsReplayBuffer, TaskInferenceSamples
 from sb3_melts.common.wrappers import ContextLayout, ContextObservation, check_context_compatible
 from sb3_melts.melts.policies import NEXT_CONTEXTS, SAC_CONTEXTS, MeltsPolicy
 from sb3_melts.task_inference.losses import TaskInferenceLoss, reconstruction_errors
@@ -515,7 +515,7 @@ class SACMelts(SAC):
                 self.logger.record(f"train/{key}", float(value))
         self.logger.record("train/task_inference_steps", self._n_task_inference_steps, exclude="tensorboard")
 
-    def _task_inference_backward(self, data: Any, z: th.Tensor, kl: th.Tensor) -> TaskInferenceLoss:
+    def _task_inference_backward(self, data: TaskInferenceSamples, z: th.Tensor, kl: th.Tensor) -> TaskInferenceLoss:
         """
         Gradients of the task-inference loss, decoding ``decode_chunk_rows`` target rows at a time.
 
@@ -547,9 +547,9 @@ class SACMelts(SAC):
             reward_sum += reward_part.detach()
         kl_mean = kl.mean()
         th.autograd.backward([self.kl_weight * kl_mean, z], [None, detached.grad])
-        recon_state, recon_reward = state_sum / batch, reward_sum / batch
-        loss = self.state_loss_weight * recon_state + self.reward_loss_weight * recon_reward + self.kl_weight * kl_mean
-        return TaskInferenceLoss(loss.detach(), recon_state, recon_reward, kl_mean.detach())
+        recon_state, recon_reward, kl_value = state_sum / batch, reward_sum / batch, kl_mean.detach()
+        loss = self.state_loss_weight * recon_state + self.reward_loss_weight * recon_reward + self.kl_weight * kl_value
+        return TaskInferenceLoss(loss, recon_state, recon_reward, kl_value)
 
     def _remember_latents(self, z: th.Tensor) -> None:
         if self.prior_name != "dpmm":
