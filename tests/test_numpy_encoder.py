@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import sys
+import threading
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -344,3 +345,31 @@ def test_stream_reads_whole_windows_when_the_weights_change_every_step() -> None
                 p.mul_(0.99)
         np.testing.assert_allclose(stream.encode(rows, masks)[0], mirror.encode(rows, masks)[0], rtol=1e-5, atol=1e-6)
     assert rebuilt == [2]  # the first call only: afterwards the whole windows are cheaper than n_w steps each time
+
+
+def test_only_the_streaming_thread_acts_through_the_stream(monkeypatch: pytest.MonkeyPatch) -> None:
+    model, obs = _policy_and_obs(n=2)
+    policy = model.policy
+    used: list[str] = []
+    encode = NumpyEncoderStream.encode
+
+    def spy(self: NumpyEncoderStream, windows: np.ndarray, masks: np.ndarray | None = None):
+        used.append(threading.current_thread().name)
+        return encode(self, windows, masks)
+
+    monkeypatch.setattr(NumpyEncoderStream, "encode", spy)
+
+    def act_elsewhere() -> None:
+        with th.no_grad():  # grad mode is per thread
+            policy.acting_input(obs[1:2], True)
+
+    with th.no_grad(), policy.streaming(1):
+        policy.acting_input(obs[:1], True)
+        other = threading.Thread(target=act_elsewhere, name="other")
+        other.start()
+        other.join()
+        # the other thread got the same z from the stateless mirror
+        np.testing.assert_allclose(
+            policy.acting_input(obs[1:2], True).numpy(), policy.augment(obs[1:2], True).numpy(), atol=1e-5
+        )
+    assert used == [threading.current_thread().name] * 2

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Hashable, Iterator, Sequence
 from contextlib import contextmanager
 from typing import Any, Literal
@@ -122,6 +123,7 @@ class MeltsPolicy(SACPolicy):
         self._numpy_encoder: NumpyTaskEncoder | None = None  # made at the first numpy-path acting call
         self._stream: NumpyEncoderStream | None = None  # the one in use, inside streaming()
         self._streams: dict[int, NumpyEncoderStream] = {}  # by n_envs, kept between blocks (rollouts)
+        self._stream_thread: int | None = None  # the thread inside streaming()
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
@@ -263,20 +265,22 @@ class MeltsPolicy(SACPolicy):
 
         The states are rebuilt whenever the encoder's weights change through torch's counted writes or the
         policy's encoder optimizer. Writes torch does not count (``p.data.copy_()``, another optimizer's fused
-        kernel) are not seen: do not make them inside the block.
+        kernel) are not seen: do not make them inside the block. Only the thread that entered the block acts through
+        the stream; other threads acting meanwhile read whole windows.
 
         :param n_envs: number of envs acted on together (a VecEnv's ``num_envs``)
         """
-        previous = self._stream
+        previous = self._stream, self._stream_thread
         stream = self._streams.get(n_envs)
         if stream is None:
             seed = int(th.randint(0, 2**62, ()).item())
             stream = self._streams[n_envs] = NumpyEncoderStream(self._mirror(), n_envs, self._encoder_weights_key, seed)
-        self._stream = stream
+        # only this thread acts through the stream: another thread's predict meanwhile takes the stateless path
+        self._stream, self._stream_thread = stream, threading.get_ident()
         try:
             yield
         finally:
-            self._stream = previous
+            self._stream, self._stream_thread = previous
 
     def acting_input(self, observation: th.Tensor, deterministic: bool = False) -> th.Tensor:
         """
@@ -289,7 +293,11 @@ class MeltsPolicy(SACPolicy):
         """
         stream = self._stream
         batch = observation.shape[0]
-        streamed = stream is not None and batch == stream.n_streams <= self.numpy_streaming_max_envs
+        streamed = (
+            stream is not None
+            and batch == stream.n_streams <= self.numpy_streaming_max_envs
+            and threading.get_ident() == self._stream_thread
+        )
         mirror = self._mirror()
         if (
             (batch > self.numpy_acting_max_batch and not streamed)
