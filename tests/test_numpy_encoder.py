@@ -88,18 +88,14 @@ def test_mirror_rejects_what_it_cannot_mirror() -> None:
     assert NumpyTaskEncoder.supports(th.device("cpu")) and not NumpyTaskEncoder.supports(th.device("cuda"))
 
 
+def _small_melts(env: object = "MeltsPoint-v0", **kwargs: object) -> SACMelts:
+    """A small SACMelts on CPU that acts from the first step; kwargs override the sizes."""
+    sizes = dict(context_size=5, latent_dim=3, encoder_hidden_dim=12, policy_kwargs=dict(net_arch=[8]), seed=0)
+    return SACMelts("MlpPolicy", env, learning_starts=0, device="cpu", **{**sizes, **kwargs})
+
+
 def _policy_and_obs(n: int = 4) -> tuple[SACMelts, th.Tensor]:
-    model = SACMelts(
-        "MlpPolicy",
-        "MeltsPoint-v0",
-        context_size=5,
-        latent_dim=3,
-        encoder_hidden_dim=12,
-        learning_starts=0,
-        policy_kwargs=dict(net_arch=[8]),
-        seed=0,
-        device="cpu",
-    )
+    model = _small_melts()
     env = model.get_env()
     obs = [env.reset()]
     for _ in range(n - 1):
@@ -275,21 +271,13 @@ def test_streaming_sees_the_policys_optimizer_steps_and_loaded_weights() -> None
 def test_collection_acts_with_the_stream_on_the_windows_it_sees() -> None:
     from stable_baselines3.common.env_util import make_vec_env
 
-    model = SACMelts(
-        "MlpPolicy",
+    model = _small_melts(
         make_vec_env("MeltsPoint-v0", n_envs=2, seed=0),
-        context_size=5,
-        latent_dim=3,
-        encoder_hidden_dim=12,
-        learning_starts=0,
         train_freq=40,
         gradient_steps=2,
         task_inference_ratio=1.0,  # the encoder's weights change between rollouts
         task_inference_batch_size=8,
         batch_size=8,
-        policy_kwargs=dict(net_arch=[8]),
-        seed=0,
-        device="cpu",
     )
     seen: list[tuple[np.ndarray, np.ndarray]] = []  # (stream's mu, full windows' mu) at each acting step
     encode = NumpyEncoderStream.encode
@@ -309,20 +297,15 @@ def test_collection_acts_with_the_stream_on_the_windows_it_sees() -> None:
 
 def test_sampled_latents_in_collection_are_reproducible_from_the_seed() -> None:
     def run() -> np.ndarray:
-        model = SACMelts(
-            "MlpPolicy",
-            "MeltsPoint-v0",
+        model = _small_melts(
             context_size=4,
             latent_dim=2,
             encoder_hidden_dim=8,
-            learning_starts=0,
             train_freq=30,
             gradient_steps=1,
             task_inference_batch_size=8,
             batch_size=8,
-            policy_kwargs=dict(net_arch=[8]),
             seed=4,
-            device="cpu",
         )
         model.learn(90)
         return model.replay_buffer.actions[:90].copy()

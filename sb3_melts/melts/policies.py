@@ -303,7 +303,7 @@ class MeltsPolicy(SACPolicy):
             (batch > self.numpy_acting_max_batch and not streamed)
             or th.is_grad_enabled()
             or observation.dtype != th.float32
-            or observation.device.type != "cpu"
+            or not NumpyTaskEncoder.supports(observation.device)
             or mirror.dtype != th.float32
         ):
             return self.augment(observation, deterministic)

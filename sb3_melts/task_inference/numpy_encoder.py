@@ -237,13 +237,6 @@ class NumpyEncoderStream:
         """
         return self._rng.standard_normal(shape, dtype=np.float32)
 
-    def reset(self) -> None:
-        """Forget every window: the next call rebuilds all of them."""
-        self._key = None
-        self._calls = self.min_calls_per_weights
-        self._windows = None
-        self._states = None
-
     def encode(self, windows: np.ndarray, masks: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """
         :param windows: (n_streams, n_w, row_dim) float32 windows, oldest row first; row b continues stream b
