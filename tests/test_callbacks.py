@@ -239,5 +239,24 @@ def test_best_model_is_replaced_atomically(tmp_path):
     with pytest.raises(OSError, match="disk full"):
         callback.evaluate()
     assert best.read_bytes() == before
-    assert sorted(os.listdir(tmp_path)) == ["best_model.zip", "eval.csv", "eval_tasks.csv"]  # no temporary file left
+    assert sorted(os.listdir(tmp_path)) == ["best_model.zip", "eval.csv", "eval_tasks.csv", "evaluations.npz"]  # no tmp
     SAC.load(best)
+
+
+def test_gymnasium_record_video_works_with_the_plots_extra(tmp_path):
+    """gymnasium's RecordVideo needs moviepy: the plots extra brings it."""
+    import configparser
+
+    setup = configparser.ConfigParser()
+    setup.read(os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "setup.cfg"))
+    assert "moviepy" in setup["options.extras_require"]["plots"]
+    pytest.importorskip("moviepy", reason="moviepy comes with the extra sb3-melts[plots]")
+    from gymnasium.wrappers import RecordVideo
+
+    env = RecordVideo(gym.make("MeltsPoint-v0", render_mode="rgb_array"), str(tmp_path), disable_logger=True)
+    env.reset(seed=0)
+    for _ in range(50):
+        env.step(env.action_space.sample())
+    env.close()
+    (video,) = [f for f in os.listdir(tmp_path) if f.endswith(".mp4")]
+    assert os.path.getsize(tmp_path / video) > 1000

@@ -93,6 +93,8 @@ def test_tiny_run_writes_expected_files(runs, algo):
         "progress.csv",
         "MeltsPoint-v0/config.yml",
         "MeltsPoint-v0/command.txt",
+        "evaluations.npz",
+        "0.monitor.csv",
     ):
         assert os.path.getsize(os.path.join(run_dir, name)) > 0, name
     assert any(f.startswith("events.out.tfevents") for f in os.listdir(os.path.join(run_dir, "tensorboard")))
@@ -101,6 +103,9 @@ def test_tiny_run_writes_expected_files(runs, algo):
     returns = [float(r["return_mean"]) for r in rows]
     assert all(-200 < r < 0 for r in returns)  # MeltsPoint rewards are negative distances, 50 steps
     assert len(read_csv(os.path.join(run_dir, "eval_tasks.csv"))) == 2 * 6
+    evaluations = np.load(os.path.join(run_dir, "evaluations.npz"))  # SB3 EvalCallback's file: one row per evaluation
+    assert list(evaluations["timesteps"]) == [150, 300] and evaluations["results"].shape == (2, 6)
+    np.testing.assert_allclose(evaluations["results"].mean(axis=1), returns, rtol=1e-4)
     final = read_csv(os.path.join(run_dir, "zero_shot_returns.csv"))
     assert len(final) == 6 and {r["base_task"] for r in final} == {"goal", "velocity", "ring"}
     assert np.mean([float(r["return"]) for r in final]) == pytest.approx(returns[-1], rel=1e-4)

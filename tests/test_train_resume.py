@@ -86,6 +86,13 @@ def test_resume_after_sigkill(tmp_path):
     assert timesteps == list(range(200, total + 1, 200))  # no gap, no duplicate
     assert after[: len(before)] == before  # rows up to the checkpoint kept verbatim
     assert len(_rows(os.path.join(run_dir, "eval_tasks.csv"))) == 6 * len(timesteps)
+    evaluations = np.load(os.path.join(run_dir, "evaluations.npz"))  # truncated and continued like eval.csv
+    assert list(evaluations["timesteps"]) == timesteps
+    np.testing.assert_allclose(evaluations["results"].mean(axis=1), [float(r["return_mean"]) for r in after], rtol=1e-4)
+    with open(os.path.join(run_dir, "0.monitor.csv")) as file:
+        monitor = file.read().splitlines()
+    assert monitor[1] == "r,l,t" and monitor.count("r,l,t") == 1  # the resumed leg appends its episodes
+    assert len(monitor) - 2 >= total // 50 - 2  # (nearly) every 50-step episode of both legs
 
     model = SAC.load(os.path.join(run_dir, "MeltsPoint-v0.zip"), device="cpu")
     assert model.num_timesteps == total

@@ -43,7 +43,13 @@ def make_env(
     return env
 
 
-def make_train_env(exp: Experiment) -> Any:
+def make_train_env(exp: Experiment, monitor_dir: str | None = None, append: bool = False) -> Any:
+    """
+    The training VecEnv.
+
+    :param monitor_dir: write SB3's ``<i>.monitor.csv`` (one line per episode) there, as rl-zoo3 does
+    :param append: continue existing monitor files (a resumed run) instead of starting them anew
+    """
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
@@ -52,7 +58,22 @@ def make_train_env(exp: Experiment) -> Any:
         n_envs=exp.n_envs,
         seed=exp.seed,
         vec_env_cls=SubprocVecEnv if exp.vec_env == "subproc" else DummyVecEnv,
+        monitor_dir=monitor_dir,
+        monitor_kwargs={"override_existing": not append} if monitor_dir is not None else None,
     )
+
+
+def zoo_env_wrapper(exp: Experiment) -> Any:
+    """
+    The wrappers of the experiment's envs as rl-zoo3's ``env_wrapper`` hyperparameter names them (written into
+    ``config.yml``, so that ``rl_zoo3.enjoy`` rebuilds the env the model acts in).
+    """
+    if exp.spec.oracle:
+        return "sb3_melts.common.oracle.TaskInObservation"
+    context_size = melts_context_size(exp)
+    if context_size is None:
+        return None
+    return [{"sb3_melts.common.wrappers.ContextObservation": {"context_size": context_size}}]
 
 
 class EnvFactory:

@@ -10,6 +10,7 @@ import yaml
 from sb3_melts.cli.experiment import Experiment
 from sb3_melts.cli.parser import make_parser
 from sb3_melts.cli.resolve import INT_CHECKS, check_device, check_ints
+from sb3_melts.cli.run import ZOO_KEY
 from sb3_melts.common.config import ConfigError
 
 #: what may change between the legs of a run; everything else comes from its config.yml
@@ -32,6 +33,8 @@ def read_run_config(run_dir: str) -> Experiment:
         )
     with open(candidates[0]) as file:
         data = yaml.safe_load(file)
+    if isinstance(data, dict):
+        data.pop(ZOO_KEY, None)  # written for rl-zoo3's enjoy; derived from the experiment
     try:
         return Experiment(**data)
     except TypeError as err:

@@ -8,6 +8,7 @@ from __future__ import annotations
 import copy
 import os
 import shlex
+import shutil
 import sys
 import time
 from typing import Any
@@ -15,9 +16,13 @@ from typing import Any
 import torch as th
 import yaml
 
-from sb3_melts.cli.envs import continued_counters, make_env, make_train_env
+from sb3_melts.cli.envs import continued_counters, make_env, make_train_env, zoo_env_wrapper
 from sb3_melts.cli.experiment import Experiment, algo_class
 from sb3_melts.common.config import ConfigError
+
+
+#: the key of ``config.yml`` that rl-zoo3 reads (not a field of :class:`Experiment`)
+ZOO_KEY = "env_wrapper"
 
 
 def next_run_dir(log_folder: str, algo: str, env_id: str) -> str:
@@ -68,7 +73,8 @@ def _write_run_files(run_dir: str, exp: Experiment, argv: list[str] | None) -> N
     meta_dir = os.path.join(run_dir, exp.env)
     os.makedirs(meta_dir, exist_ok=True)
     with open(os.path.join(meta_dir, "config.yml"), "w") as file:
-        yaml.safe_dump(exp.as_dict(), file, sort_keys=False)
+        # env_wrapper: rl-zoo3's key, which rl_zoo3.enjoy reads from this file to rebuild the env
+        yaml.safe_dump({**exp.as_dict(), ZOO_KEY: zoo_env_wrapper(exp)}, file, sort_keys=False)
     with open(os.path.join(meta_dir, "command.txt"), "w") as file:
         file.write(" ".join(shlex.quote(a) for a in ["train.py", *(sys.argv[1:] if argv is None else argv)]) + "\n")
 
@@ -98,7 +104,8 @@ def run_experiment(
         assert run_dir is not None
 
         def load(checkpoint: str) -> tuple[Any, dict[str, Any], Any]:
-            env = make_train_env(continued_counters(exp, int(ckpt.read_meta(checkpoint)["num_timesteps"])))
+            steps = int(ckpt.read_meta(checkpoint)["num_timesteps"])
+            env = make_train_env(continued_counters(exp, steps), monitor_dir=run_dir, append=True)
             try:
                 return (*ckpt.load_checkpoint(checkpoint, cls, env, device=exp.device), env)
             except BaseException:
@@ -111,15 +118,20 @@ def run_experiment(
             raise ConfigError(f"--resume: {err}") from None
         print(f"Resuming {run_dir} from {latest} at {model.num_timesteps} steps")
     else:
-        env = make_train_env(exp)
-        kwargs = copy.deepcopy(exp.hyperparams)  # SB3 writes into policy_kwargs
-        policy = kwargs.pop("policy", "MlpPolicy")
-        model = cls(policy, env, seed=exp.seed, device=exp.device, verbose=exp.verbose, **kwargs)
-        # the folder only once the model exists: a model that cannot be built leaves no orphan run folder
+        created = run_dir is None
         if run_dir is None:
             run_dir = next_run_dir(exp.log_folder, exp.algo, exp.env)
         else:
             os.makedirs(run_dir, exist_ok=True)
+        kwargs = copy.deepcopy(exp.hyperparams)  # SB3 writes into policy_kwargs
+        policy = kwargs.pop("policy", "MlpPolicy")
+        try:
+            env = make_train_env(exp, monitor_dir=run_dir)
+            model = cls(policy, env, seed=exp.seed, device=exp.device, verbose=exp.verbose, **kwargs)
+        except BaseException:
+            if created:  # build_experiments checked every value; still, a model that cannot be built leaves no folder
+                shutil.rmtree(run_dir, ignore_errors=True)
+            raise
         _write_run_files(run_dir, exp, argv)
     print(f"Run directory: {run_dir}")
     model.set_logger(_make_logger(run_dir, exp, resumed=resume))

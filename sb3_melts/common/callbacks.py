@@ -1,6 +1,7 @@
 """
 :class:`MetaEvalCallback`: the meta-evaluation of :mod:`sb3_melts.common.evaluation` during ``learn()``, written to
-the logger (tensorboard), ``eval.csv``, ``eval_tasks.csv``, latent dumps and ``best_model.zip``.
+the logger (tensorboard), ``eval.csv``, ``eval_tasks.csv``, ``evaluations.npz`` (SB3's ``EvalCallback`` file, which
+rl-zoo3's plots read), latent dumps and ``best_model.zip``.
 """
 
 from __future__ import annotations
@@ -27,7 +28,8 @@ class MetaEvalCallback(BaseCallback):
 
     Every evaluation logs to the model's logger (``eval/zero_shot_return``, ``eval/base_task/<name>``,
     ``eval/few_shot_return``, ``eval/ns/*``, ``eval/dpmm/*``), appends one row to ``<log_path>/eval.csv`` and
-    one row per task to ``<log_path>/eval_tasks.csv``, dumps the latents to ``<log_path>/latents/`` and saves
+    one row per task to ``<log_path>/eval_tasks.csv``, one row of every zero-shot episode's return and length to
+    ``<log_path>/evaluations.npz`` (as SB3's ``EvalCallback``), dumps the latents to ``<log_path>/latents/`` and saves
     ``best_model.zip`` when the mean zero-shot return improves. ``eval_freq`` counts environment steps over all
     training envs (``model.num_timesteps``), not callback calls, so it does not depend on ``n_envs``.
 
@@ -142,6 +144,10 @@ class MetaEvalCallback(BaseCallback):
             with open(tmp, "w", newline="") as file:
                 csv.writer(file).writerows(kept)
             os.replace(tmp, path)
+        evaluations = self._read_evaluations()
+        if evaluations is not None:
+            keep = evaluations["timesteps"] <= timesteps
+            self._write_evaluations({key: value[keep] for key, value in evaluations.items()})
 
     # -- hooks ----------------------------------------------------------------------------------------
     def _init_callback(self) -> None:
@@ -190,6 +196,7 @@ class MetaEvalCallback(BaseCallback):
         self._log(row)
         if self.log_path is not None:
             self._append_csv(row, result)
+            self._append_evaluations(result)
             self._save_latents(result)
         if result.mean > self.best_mean_return:
             self.best_mean_return = result.mean
@@ -267,6 +274,34 @@ class MetaEvalCallback(BaseCallback):
                 writer.writerow(
                     [self.num_timesteps, i, task.base_task, task.base_task_id, target, _fmt(result.returns[i]), _fmt(few)]
                 )
+
+    # -- evaluations.npz: SB3 EvalCallback's file (what rl-zoo3's plots read), one row per evaluation ------------------
+    def _read_evaluations(self) -> dict[str, np.ndarray] | None:
+        path = os.path.join(self.log_path or "", "evaluations.npz")
+        if self.log_path is None or not os.path.exists(path):
+            return None
+        with np.load(path, allow_pickle=False) as data:
+            return {key: data[key] for key in ("timesteps", "results", "ep_lengths")}
+
+    def _write_evaluations(self, evaluations: dict[str, np.ndarray]) -> None:
+        assert self.log_path is not None
+        path = os.path.join(self.log_path, "evaluations.npz")
+        tmp = os.path.join(self.log_path, f".evaluations.{os.getpid()}.tmp.npz")
+        np.savez(tmp, **evaluations)
+        os.replace(tmp, path)
+
+    def _append_evaluations(self, result: MetaEvalResult) -> None:
+        """Append the evaluation as EvalCallback does: timesteps (n,), results and ep_lengths (n, episodes)."""
+        assert result.episode_returns is not None and result.episode_lengths is not None
+        row = {
+            "timesteps": np.array([self.num_timesteps]),
+            "results": result.episode_returns.reshape(1, -1),
+            "ep_lengths": result.episode_lengths.reshape(1, -1),
+        }
+        previous = self._read_evaluations()
+        if previous is not None:
+            row = {key: np.concatenate([previous[key], value]) for key, value in row.items()}
+        self._write_evaluations(row)
 
     def _save_latents(self, result: MetaEvalResult) -> None:
         if result.latents is None or self.log_path is None:

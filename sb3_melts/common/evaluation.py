@@ -203,6 +203,8 @@ class MetaEvalResult:
     latents: np.ndarray | None = None  # (N, latent_dim)
     latent_base_task_ids: np.ndarray | None = None  # (N,)
     latent_clusters: np.ndarray | None = None  # (N,) or None without a DPMM
+    episode_returns: np.ndarray | None = None  # (n_tasks, n_episodes) every zero-shot episode's return
+    episode_lengths: np.ndarray | None = None  # (n_tasks, n_episodes) and its length
 
     @property
     def mean(self) -> float:
@@ -283,6 +285,8 @@ def evaluate_tasks(
     base_tasks = tuple(getattr(unwrapped, "base_tasks", ()))
     wants_latents = getattr(model, "infer_task", None) is not None and latent_points > 0
     returns = np.zeros(len(tasks))
+    episode_returns = np.zeros((len(tasks), n_episodes))
+    episode_lengths = np.zeros((len(tasks), n_episodes), dtype=np.int64)
     few = np.zeros(len(tasks)) if few_shot > 0 else None
     switch_returns: list[float] = []
     switch_recovery: list[float] = []
@@ -294,7 +298,6 @@ def evaluate_tasks(
             batch = run_episodes_batched(model, parallel_envs, tasks, seeds, deterministic, keep_observations=wants_latents)
             zero_shot.update({(i, j): r for i, r in enumerate(batch)})
     for i, task in enumerate(tasks):
-        episode_returns = []
         for j in range(n_episodes):
             if (i, j) in zero_shot:
                 result = zero_shot[(i, j)]
@@ -302,7 +305,7 @@ def evaluate_tasks(
                 result, _ = run_episode(
                     model, env, task, seed=seed + 1000 * j + i, deterministic=deterministic, keep_observations=wants_latents
                 )
-            episode_returns.append(result.episode_return)
+            episode_returns[i, j], episode_lengths[i, j] = result.episode_return, result.length
             # only the segments that start at a switch (the first one starts at the reset)
             bounds = [*result.switch_steps, result.length]
             for start, stop in itertools.pairwise(bounds):
@@ -311,7 +314,7 @@ def evaluate_tasks(
             if wants_latents and result.observations is not None and result.length > latent_skip:
                 kept_obs.append(result.observations[latent_skip:])
                 kept_ids.append(result.base_task_ids[latent_skip:])
-        returns[i] = float(np.mean(episode_returns))
+        returns[i] = float(np.mean(episode_returns[i]))
         if few is not None:
             state, start = None, True
             for j in range(few_shot):
@@ -345,6 +348,8 @@ def evaluate_tasks(
         latents=latents,
         latent_base_task_ids=latent_ids,
         latent_clusters=clusters,
+        episode_returns=episode_returns,
+        episode_lengths=episode_lengths,
     )
 
 
