@@ -19,6 +19,7 @@ writes the ``env_wrapper`` rl-zoo3 rebuilds the env with); train them with ``tra
 from __future__ import annotations
 
 import argparse
+import copy
 import sys
 from typing import Any
 
@@ -47,9 +48,9 @@ def _entry(kwargs: dict[str, Any], n_timesteps: int) -> dict[str, Any]:
     }
 
 
-#: rl-zoo3 hyperparameters of ``--algo sacmelts`` by env id (``default``: any other env). ``default`` is the CPU_SIZED
-#: preset with 100,000 steps; ``MeltsPoint-v0`` is ``configs/point_cpu.yml`` (a test keeps the two equal).
-hyperparams: dict[str, dict[str, Any]] = {
+# rl-zoo3 hyperparameters of ``--algo sacmelts`` by env id (``default``: any other env). ``default`` is the CPU_SIZED
+# preset with 100,000 steps; ``MeltsPoint-v0`` is ``configs/point_cpu.yml`` (a test keeps the two equal).
+_HYPERPARAMS: dict[str, dict[str, Any]] = {
     "default": _entry(dict(CPU_SIZED), 100_000),
     "MeltsPoint-v0": _entry(
         {
@@ -74,6 +75,14 @@ hyperparams: dict[str, dict[str, Any]] = {
         20_000,
     ),
 }
+
+
+def __getattr__(name: str) -> Any:
+    """``sb3_melts.zoo.hyperparams``, what rl-zoo3 reads from ``--conf-file sb3_melts.zoo``: a fresh copy on every
+    access, because rl-zoo3 edits the entry it uses in place (schedules, wrappers)."""
+    if name == "hyperparams":
+        return copy.deepcopy(_HYPERPARAMS)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def sample_sacmelts_params(trial: Any, n_actions: int, n_envs: int, additional_args: dict[str, Any]) -> dict[str, Any]:
@@ -144,7 +153,7 @@ def main(argv: list[str] | None = None) -> None:
     command, rest = argv[0], argv[1:]
     if command == "hyperparams":
         print(f"# rl-zoo3 hyperparameters of --algo {ZOO_ALGO} (sb3_melts.zoo.hyperparams)")
-        print(yaml.safe_dump(_yaml(hyperparams), sort_keys=False), end="")
+        print(yaml.safe_dump(_yaml(_HYPERPARAMS), sort_keys=False), end="")
         return
     try:
         register()

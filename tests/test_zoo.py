@@ -63,6 +63,8 @@ def test_hyperparameter_file_follows_the_presets_and_configs(monkeypatch, capsys
         assert entry["n_timesteps"] == steps and entry["prior"] == "dpmm"
         assert entry["env_wrapper"] == [{zoo.CONTEXT_WRAPPER: {"context_size": entry["context_size"]}}]
     assert dumped["MeltsPoint-v0"]["n_timesteps"] == point["n_timesteps"]
+    zoo.hyperparams["MeltsPoint-v0"]["learning_rate"] = "edited"  # rl-zoo3 edits the entry it reads in place
+    assert zoo.hyperparams["MeltsPoint-v0"]["learning_rate"] == 3e-4  # the next run gets the file's values again
 
 
 def test_train_names_are_refused_for_zoo_training(monkeypatch, capsys):
