@@ -130,7 +130,8 @@ def train_py_runs(tmp_path_factory) -> str:
 
 def test_train_py_runs_write_what_rl_zoo3_reads(train_py_runs):
     """evaluations.npz as EvalCallback writes it, SB3 monitor files, and the env_wrapper in config.yml."""
-    from stable_baselines3.common.monitor import load_results
+    import csv
+    import json
 
     run = os.path.join(train_py_runs, "melts_dpmm", "MeltsPoint-v0_1")
     data = np.load(os.path.join(run, "evaluations.npz"))
@@ -139,8 +140,11 @@ def test_train_py_runs_write_what_rl_zoo3_reads(train_py_runs):
     with open(os.path.join(run, "eval.csv")) as file:
         means = [float(line.split(",")[2]) for line in file.readlines()[1:]]
     np.testing.assert_allclose(data["results"].mean(axis=1), means, rtol=1e-4)  # what rl-zoo3's plots average
-    monitor = load_results(run)  # what rl-zoo3's plot_train reads
-    assert len(monitor) == 4 and set(monitor["l"]) == {50}  # 200 steps, 50-step episodes
+    # SB3's Monitor format (what rl-zoo3's plot_train reads through SB3's load_results): a JSON line, then r,l,t
+    with open(os.path.join(run, "0.monitor.csv")) as file:
+        assert "t_start" in json.loads(file.readline()[1:])
+        episodes = list(csv.DictReader(file))
+    assert len(episodes) == 4 and {int(e["l"]) for e in episodes} == {50}  # 200 steps, 50-step episodes
     with open(os.path.join(run, "MeltsPoint-v0", "config.yml")) as file:
         config = yaml.safe_load(file)
     assert config["env_wrapper"] == [{zoo.CONTEXT_WRAPPER: {"context_size": 4}}]
