@@ -22,7 +22,7 @@ from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.save_util import open_path
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, RolloutReturn, Schedule, TrainFreq
-from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper
+from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_melts.common.buffers import (
     RECONSTRUCTIONS,
@@ -32,7 +32,7 @@ from sb3_melts.common.buffers import (
 )
 from sb3_melts.common.latent_buffer import LatentReplayView
 from sb3_melts.common.recency import RECENCY_MODES
-from sb3_melts.common.wrappers import ContextLayout, ContextObservation, check_context_compatible
+from sb3_melts.common.wrappers import ContextLayout, ContextObservation, add_vec_context, vec_env_has_context
 from sb3_melts.melts.policies import NEXT_CONTEXTS, SAC_CONTEXTS, MeltsPolicy
 from sb3_melts.task_inference.losses import TaskInferenceLoss, reconstruction_errors
 from sb3_melts.task_inference.priors import KL_ASSIGNMENTS, PRIOR_NAMES, GaussianPrior, make_prior
@@ -66,14 +66,14 @@ def _choice(name: str, value: Any, choices: tuple[str, ...]) -> str:
 
 def add_context(env: GymEnv | str | None, context_size: int) -> GymEnv | None:
     """
-    Put a :class:`ContextObservation` under an env if it has none.
+    Put the context window into an env's observations if it has none.
 
-    :param env: an env id, a ``gym.Env``, a ``DummyVecEnv`` of plain envs, or a VecEnv whose sub-envs already have
-        the wrapper
+    :param env: an env id, a ``gym.Env`` or a VecEnv (see :func:`~sb3_melts.common.wrappers.add_vec_context`)
     :param context_size: number of transitions in the window
-    :return: the env with the wrapper (VecEnvs other than a plain ``DummyVecEnv`` are returned as they are)
-    :raises TypeError: for unsupported spaces; ValueError for a VecEnv without the wrapper that cannot be re-wrapped
-        or a wrapper with another ``context_size``
+    :return: the env with a :class:`ContextObservation` (VecEnvs: on each sub-env of a plain ``DummyVecEnv``, else a
+        :class:`~sb3_melts.common.wrappers.VecContextObservation` around the VecEnv)
+    :raises TypeError: for unsupported spaces; ValueError for a window with another ``context_size`` or a VecEnv
+        whose ``VecNormalize`` has no window under it
     """
     if env is None:
         return None
@@ -83,26 +83,7 @@ def add_context(env: GymEnv | str | None, context_size: int) -> GymEnv | None:
         except TypeError:
             env = gym.make(env)
     if isinstance(env, VecEnv):
-        wrapped = env.env_is_wrapped(ContextObservation)
-        if all(wrapped):
-            sizes = set(env.get_attr("context_size"))
-            if sizes != {context_size}:
-                raise ValueError(f"The env's ContextObservation has context_size {sorted(sizes)}, the model {context_size}")
-            return env
-        check_context_compatible(env.observation_space, env.action_space)
-        if type(env) is DummyVecEnv and not any(wrapped):
-            envs = [ContextObservation(e, context_size) for e in env.envs]
-            rewrapped = DummyVecEnv([lambda e=e: e for e in envs])  # type: ignore[misc]
-            # keep the seeds and options the caller set for the next reset (make_vec_env(seed=...) sets them)
-            rewrapped._seeds, rewrapped._options = env._seeds, env._options
-            return rewrapped
-        why = "a VecEnvWrapper such as VecNormalize" if isinstance(env, VecEnvWrapper) else "its envs live elsewhere"
-        raise ValueError(
-            "SACMelts needs the task-inference context in the observation of every sub-env, and cannot add it to this "
-            f"{type(env).__name__} ({why}). "
-            "Build it with the wrapper inside, e.g. make_vec_env(env_id, n_envs, wrapper_class=ContextObservation, "
-            f"wrapper_kwargs=dict(context_size={context_size})), then wrap VecNormalize around that."
-        )
+        return add_vec_context(env, context_size)
     if not isinstance(env, gym.Env):
         raise TypeError(f"env must be an env id, a gymnasium.Env or a VecEnv, got {type(env).__name__}")
     if is_wrapped(env, ContextObservation):
@@ -132,8 +113,8 @@ class SACMelts(SAC):
     full ``REFERENCE`` configuration and a ``CPU_SIZED`` one.
 
     :param policy: ``"MlpPolicy"`` or a :class:`MeltsPolicy` subclass
-    :param env: an env id, a ``gym.Env``, or a VecEnv (a ``DummyVecEnv`` of plain envs is re-wrapped; other VecEnvs
-        must already have ``ContextObservation`` on every sub-env)
+    :param env: an env id, a ``gym.Env``, or a VecEnv of plain envs (``SubprocVecEnv`` included; SACMelts adds the
+        window itself), or one that has it already (under ``VecNormalize(norm_obs=False)``, say)
     :param learning_rate: Adam learning rate of the actor and critics
     :param buffer_size: replay buffer capacity (the reference: 10^7)
     :param learning_starts: env steps of uniform random actions before training
@@ -363,10 +344,10 @@ class SACMelts(SAC):
     @staticmethod
     def _wrap_env(env: GymEnv, verbose: int = 0, monitor_wrapper: bool = True) -> VecEnv:
         if isinstance(env, VecEnv):
-            if not all(env.env_is_wrapped(ContextObservation)):
+            if not vec_env_has_context(env):
                 raise ValueError(
-                    "Every sub-env of the VecEnv needs a ContextObservation wrapper: build it with "
-                    "make_vec_env(env_id, n_envs, wrapper_class=ContextObservation, wrapper_kwargs=dict(context_size=...))"
+                    "The VecEnv needs the context window: wrap it with VecContextObservation(venv, context_size=...) "
+                    "(SACMelts does it itself for VecEnvs given to it), or ContextObservation on every sub-env"
                 )
         elif not is_wrapped(env, ContextObservation):
             raise ValueError("The env needs a ContextObservation wrapper (SACMelts adds it to ids and gym.Envs itself)")
