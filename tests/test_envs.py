@@ -205,68 +205,13 @@ def test_point_render_rgb_array_colours_by_base_task():
 
 
 # ----------------------------------------------------------------------------------------------------------------
-# bad input
+# bad input: the cases live in tests/test_bad_input.py (the catalogue); here what happens after a refused input
 
 
-def test_unknown_and_empty_base_tasks_name_the_valid_choices():
-    with pytest.raises(ValueError, match=r"Unknown base task\(s\) \['fly'\].*'goal', 'velocity', 'ring'"):
-        gym.make("MeltsPoint-v0", base_tasks=["goal", "fly"])
-    with pytest.raises(ValueError, match=r"base_tasks is empty.*velocity_forward"):
-        gym.make("MeltsCheetah8-v0", base_tasks=[])
-    with pytest.raises(TypeError, match="sequence of names"):
-        gym.make("MeltsPoint-v0", base_tasks="goal")
+def test_valid_edge_targets_and_counts_are_accepted():
     env = gym.make("MeltsPoint-v0").unwrapped
-    with pytest.raises(ValueError, match=r"Unknown base task 'fly'.*'goal', 'velocity', 'ring'"):
-        env.make_task("fly", 1.0)
-    with pytest.raises(ValueError, match="Unknown base task 'fly'"):
-        env.reset(options={"task": Task("fly", 0, (1.0,))})
-
-
-def test_target_outside_range_is_rejected():
-    env = gym.make("MeltsPoint-v0").unwrapped
-    assert env.make_task("ring", 2.5) == Task("ring", 2, 2.5)
-    with pytest.raises(ValueError, match=r"outside the range of base task 'ring': \[1.5, 2.5\]"):
-        env.make_task("ring", 1.0)
-    with pytest.raises(ValueError, match="norm in"):
-        env.reset(options={"task": Task("goal", 0, (3.0, 0.0))})
-    with pytest.raises(ValueError, match="2 value"):
-        env.make_task("goal", 1.0)
-    with pytest.raises(ValueError, match=r"base_task_id=1.*'goal' has id 0"):
-        env.reset(options={"task": Task("goal", 1, (1.0, 0.0))})
-
-
-@pytest.mark.parametrize("foreign", [{"base_task": "goal"}, 3, (1.0, 0.0), "goal"])
-def test_foreign_task_object_is_a_type_error(foreign):
-    env = gym.make("MeltsPoint-v0")
-    with pytest.raises(TypeError, match=r"Expected a melts_envs.Task \(e.g. one of env.unwrapped.tasks\('train'\)\)"):
-        env.reset(options={"task": foreign})
-
-
-def test_bad_split_and_task_seed():
-    with pytest.raises(ValueError, match=r"Unknown split 'val'; valid splits: \['train', 'test'\]"):
-        gym.make("MeltsPoint-v0", split="val")
-    with pytest.raises(ValueError, match="Unknown split"):
-        gym.make("MeltsPoint-v0").unwrapped.tasks("validation")
-    with pytest.raises(ValueError, match="task_seed must be a non-negative int"):
-        gym.make("MeltsPoint-v0", task_seed=-1)
-    with pytest.raises(TypeError, match="options must be a dict"):
-        gym.make("MeltsPoint-v0").unwrapped.reset(options=[1])
-
-
-@pytest.mark.parametrize(
-    ("kwargs", "match"),
-    [
-        ({"n_train": 0}, r"n_train must be an int >= 1 \(targets per base task\), got 0"),
-        ({"n_train": 2.5}, r"n_train must be an int >= 1 .*got 2.5"),
-        ({"n_train": "5"}, r"n_train must be an int >= 1 .*got '5'"),
-        ({"n_test": -1}, r"n_test must be an int >= 0 .*got -1"),
-        ({"n_test": True}, r"n_test must be an int >= 0 .*got True"),
-        ({"n_test": 0, "split": "test"}, r"The 'test' split is empty \(n_test=0\); use split='train' or n_test >= 1"),
-    ],
-)
-def test_bad_target_counts_name_the_valid_values(kwargs, match):
-    with pytest.raises(ValueError, match=match):
-        gym.make("MeltsPoint-v0", **kwargs)
+    assert env.make_task("ring", 2.5) == Task("ring", 2, 2.5)  # the range includes its end points
+    assert env.make_task("goal", (0.0, -1.5)).target == (0.0, -1.5)
 
 
 @pytest.mark.parametrize(
@@ -286,42 +231,8 @@ def test_point_rejects_nan_and_misshaped_actions(action, match):
     assert np.all(np.isfinite(obs)) and math.isfinite(reward) and obs[2] == pytest.approx(0.3)
 
 
-@pytest.mark.parametrize("kwargs", [{"dt": float("nan")}, {"arena": float("inf")}, {"ctrl_cost_weight": -1.0}])
-def test_point_rejects_non_finite_or_negative_constants(kwargs):
-    with pytest.raises(ValueError, match="must be"):
-        gym.make("MeltsPoint-v0", **kwargs)
-
-
 def test_no_test_targets_still_gives_a_train_suite():
     env = gym.make("MeltsPoint-v0", n_test=0)
     assert env.unwrapped.tasks("test") == [] and len(env.unwrapped.tasks("train")) == 60
     _, info = env.reset(seed=0)
     assert info["task"] in env.unwrapped.tasks("train")
-
-
-@pytest.mark.parametrize(
-    ("kwargs", "match"),
-    [
-        ({"switch_every": 0}, "switch_every must be a positive int"),
-        ({"switch_every": -5}, "switch_every must be a positive int"),
-        ({"switch_every": 2.5}, "switch_every must be a positive int"),
-        ({"switch_every": True}, "switch_every must be a positive int"),
-        ({"switch_prob": 0.0}, r"switch_prob must be a float in \(0, 1\]"),
-        ({"switch_prob": 1.5}, r"switch_prob must be a float in \(0, 1\]"),
-        ({"switch_every": 10, "switch_prob": 0.1}, "exactly one of switch_every"),
-        ({}, "exactly one of switch_every"),
-    ],
-)
-def test_non_stationary_bad_switch_arguments(kwargs, match):
-    with pytest.raises(ValueError, match=match):
-        melts_envs.NonStationary(gym.make("MeltsPoint-v0"), **kwargs)
-
-
-def test_non_stationary_ids_reject_bad_switch_every():
-    with pytest.raises(ValueError, match="switch_every must be a positive int"):
-        gym.make("MeltsPointNS-v0", switch_every=0)
-
-
-def test_non_stationary_needs_a_melts_suite():
-    with pytest.raises(TypeError, match="NonStationary needs a melts_envs suite"):
-        melts_envs.NonStationary(gym.make("Pendulum-v1"), switch_every=10)

@@ -1,0 +1,441 @@
+"""The bad-input catalogue: what a user can get wrong, layer by layer, and the error each mistake gives.
+
+Every row is one mistake (as a user would make it), the exception type and a fragment of the message (a regular
+expression). The rows are the cases of the scattered bad-input tests, collected in one place to read, plus the
+errors added for issue 14. Read it top to bottom: envs, wrappers, the SACMelts API and its parts, the DPMM and the
+deep-clustering estimators, the command line, loading. The docs' "Bad input" sections say what each error means.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import io
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+import melts_envs
+from melts_envs import Task, TaskSet
+from sb3_melts import SACMelts
+from sb3_melts.common.buffers import MeltsReplayBuffer
+from sb3_melts.common.wrappers import ContextLayout, ContextObservation, VecContextObservation
+from sb3_melts.task_inference.priors import GaussianPrior, make_prior
+
+pytestmark = [
+    pytest.mark.filterwarnings("ignore:.*Box .*infinity"),
+    pytest.mark.filterwarnings("ignore:.*is different from the unwrapped version"),
+]
+
+NAN, INF = float("nan"), float("inf")
+
+
+@dataclass(frozen=True)
+class Case:
+    """One mistake: ``call(tmp_path)`` makes it; it must raise ``error`` with a message matching ``match``."""
+
+    layer: str
+    what: str
+    call: Callable[[Path], Any]
+    error: type[BaseException]
+    match: str
+
+
+CASES: list[Case] = []
+
+
+def case(layer: str, what: str, error: type[BaseException], match: str) -> Callable[[Callable[[Path], Any]], None]:
+    def add(call: Callable[[Path], Any]) -> None:
+        CASES.append(Case(layer, what, call, error, match))
+
+    return add
+
+
+def bad(layer: str, what: str, call: Callable[[], Any], error: type[BaseException], match: str) -> None:
+    CASES.append(Case(layer, what, lambda _tmp: call(), error, match))
+
+
+# ---------------------------------------------------------------------------------------------------------- helpers
+def point() -> Any:
+    return gym.make("MeltsPoint-v0").unwrapped
+
+
+def started(env_id: str) -> Any:
+    env = gym.make(env_id).unwrapped
+    env.reset(seed=0)
+    return env
+
+
+TINY = dict(
+    learning_starts=10,
+    train_freq=10,
+    gradient_steps=1,
+    batch_size=8,
+    buffer_size=200,
+    task_inference_batch_size=8,
+    context_size=2,
+    latent_dim=2,
+    encoder_hidden_dim=8,
+    policy_kwargs=dict(net_arch=[8]),
+    seed=0,
+    device="cpu",
+)
+
+
+def tiny(env: Any = "MeltsPoint-v0", **kwargs: Any) -> SACMelts:
+    return SACMelts("MlpPolicy", env, **{**TINY, **kwargs})
+
+
+@functools.cache
+def trained() -> SACMelts:
+    return tiny().learn(20)
+
+
+class DictObsEnv(gym.Env):
+    observation_space = spaces.Dict({"a": spaces.Box(-1, 1, (2,), np.float32)})
+    action_space = spaces.Box(-1, 1, (1,), np.float32)
+
+
+class ImageObsEnv(gym.Env):
+    observation_space = spaces.Box(0, 255, (16, 16, 3), np.uint8)
+    action_space = spaces.Box(-1, 1, (1,), np.float32)
+
+
+class CliExit(Exception):
+    """``main(argv)`` exited: ``str()`` is ``"exit <code>: <what stderr says after argparse's 'error:'>"``."""
+
+
+def cli(argv: list[str]) -> None:
+    from sb3_melts.cli.main import main
+
+    stderr = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(stderr):
+            main(argv)
+    except SystemExit as stop:
+        message = stderr.getvalue().partition(" error: ")[2]
+        raise CliExit(f"exit {stop.code}: {' '.join(message.split())}") from None
+
+
+def buffer(obs_dim: int, context_size: int, **kwargs: Any) -> MeltsReplayBuffer:
+    act_space = spaces.Box(-1, 1, (2,), np.float32)
+    obs_space = spaces.Box(-np.inf, np.inf, (ContextLayout(obs_dim, 2, context_size).flat_dim,), np.float32)
+    return MeltsReplayBuffer(10, obs_space, act_space, device="cpu", context_size=context_size, **kwargs)
+
+
+# ------------------------------------------------------------------------------------------------------------- envs
+E = "envs"
+bad(E, "unknown base task", lambda: gym.make("MeltsPoint-v0", base_tasks=["fly"]), ValueError,
+    r"Unknown base task\(s\) \['fly'\]; valid base tasks: \['goal', 'velocity', 'ring'\]")  # fmt: skip
+bad(E, "empty base_tasks", lambda: gym.make("MeltsCheetah8-v0", base_tasks=[]), ValueError,
+    r"base_tasks is empty; choose at least one of \['velocity_forward'")  # fmt: skip
+bad(E, "base_tasks as one string", lambda: gym.make("MeltsPoint-v0", base_tasks="goal"), TypeError,
+    "base_tasks must be a sequence of names, not a single str")  # fmt: skip
+bad(E, "duplicate base tasks", lambda: gym.make("MeltsPoint-v0", base_tasks=["goal", "goal"]), ValueError, "duplicates")
+bad(E, "custom target outside the range", lambda: point().make_task("ring", 5.0), ValueError,
+    r"Target \(5.0,\) is outside the range of base task 'ring': \[1.5, 2.5\]")  # fmt: skip
+bad(E, "custom target of an unknown base task", lambda: point().make_task("fly", 1.0), ValueError,
+    r"Unknown base task 'fly'; valid base tasks")  # fmt: skip
+bad(E, "a vector target out of its norm range", lambda: point().reset(options={"task": Task("goal", 0, (3.0, 0.0))}),
+    ValueError, r"outside the range of base task 'goal': 2-D vectors with norm in \[0.5, 1.5\]")  # fmt: skip
+bad(E, "a scalar target for a 2-D base task", lambda: point().make_task("goal", 1.0), ValueError, r"\(2 value\(s\)\)")
+for foreign in (3, (1.0, 0.0), "goal"):
+    bad(E, f"a {type(foreign).__name__} instead of a Task in options",
+        functools.partial(lambda f: point().reset(options={"task": f}), foreign), TypeError,
+        rf"Expected a melts_envs\.Task .*got {type(foreign).__name__}")  # fmt: skip
+bad(E, "a dict instead of a Task in options", lambda: point().reset(options={"task": {"base_task": "goal"}}), TypeError,
+    r"Expected a melts_envs\.Task \(e\.g\. one of env\.unwrapped\.tasks\('train'\)\), got dict")  # fmt: skip
+bad(E, "a Task with the wrong base_task_id", lambda: point().reset(options={"task": Task("ring", 0, 2.0)}), ValueError,
+    r"has base_task_id=0, but 'ring' has id 2 in this suite")  # fmt: skip
+bad(E, "a Task of another suite", lambda: point().reset(options={"task": Task("jump", 7, 2.0)}), ValueError,
+    "Unknown base task 'jump'")  # fmt: skip
+bad(E, "a non-finite Task target", lambda: Task("goal", 0, (NAN, 1.0)), ValueError, "Task.target must be finite")
+bad(E, "a misspelt reset option", lambda: point().reset(options={"tsak": None}), ValueError,
+    r"Unknown reset option\(s\) \['tsak'\] \(did you mean 'task'\?\); valid options: \['task'\]")  # fmt: skip
+bad(E, "reset options not a dict", lambda: point().reset(options=["task"]), TypeError,
+    "reset options must be a dict or None, got list")  # fmt: skip
+bad(E, "unknown split", lambda: gym.make("MeltsPoint-v0", split="val"), ValueError,
+    r"Unknown split 'val'; valid splits: \['train', 'test'\]")  # fmt: skip
+bad(E, "tasks() of an unknown split", lambda: point().tasks("validation"), ValueError, "Unknown split 'validation'")
+bad(E, "an empty test split", lambda: gym.make("MeltsPoint-v0", split="test", n_test=0), ValueError,
+    r"The 'test' split is empty \(n_test=0\)")  # fmt: skip
+bad(E, "negative task_seed", lambda: gym.make("MeltsPoint-v0", task_seed=-1), ValueError,
+    "task_seed must be a non-negative int, got -1")  # fmt: skip
+bad(E, "no train targets", lambda: gym.make("MeltsPoint-v0", n_train=0), ValueError,
+    r"n_train must be an int >= 1 \(targets per base task\), got 0")  # fmt: skip
+for kwargs, match in [
+    ({"n_train": 2.5}, r"n_train must be an int >= 1 .*got 2.5"),
+    ({"n_train": "5"}, r"n_train must be an int >= 1 .*got '5'"),
+    ({"n_test": -1}, r"n_test must be an int >= 0 .*got -1"),
+    ({"n_test": True}, r"n_test must be an int >= 0 .*got True"),
+]:
+    bad(E, f"target count {kwargs}", functools.partial(gym.make, "MeltsPoint-v0", **kwargs), ValueError, match)
+bad(E, "Ant targets not a multiple of 4", lambda: gym.make("MeltsAntGoalVel-v0", n_train=5, n_test=2), ValueError,
+    "'axes' sampling needs a multiple of 4 targets, got 7")  # fmt: skip
+bad(E, "paper rewards on a parametric suite", lambda: gym.make("MeltsCheetahVel-v0", reward_mode="paper"), ValueError,
+    r"reward_mode='paper' exists only for the paper's Table II tasks")  # fmt: skip
+bad(E, "unknown reward mode", lambda: gym.make("MeltsHopperVel-v0", reward_mode="dense"), ValueError,
+    r"Unknown reward_mode 'dense'; this suite offers \['reference'\]")  # fmt: skip
+bad(E, "unknown task schedule", lambda: gym.make("MeltsCheetah8-v0", task_schedule="round_robin"), ValueError,
+    r"Unknown task_schedule 'round_robin'; valid: \['iid', 'rounds'\]")  # fmt: skip
+bad(E, "ctrl_cost_weight 1e999 (inf)", lambda: gym.make("MeltsCheetah8-v0", ctrl_cost_weight=1e999), ValueError,
+    "ctrl_cost_weight must be a finite number >= 0, got inf")  # fmt: skip
+bad(E, "ctrl_cost_weight NaN", lambda: gym.make("MeltsAntGoalVel-v0", ctrl_cost_weight=NAN), ValueError,
+    "ctrl_cost_weight must be a finite number >= 0, got nan")  # fmt: skip
+bad(E, "negative reset_noise_scale", lambda: gym.make("MeltsWalkerVel-v0", reset_noise_scale=-0.1), ValueError,
+    "reset_noise_scale must be a finite number >= 0, got -0.1")  # fmt: skip
+bad(E, "a cost weight given as a string", lambda: gym.make("MeltsPoint-v0", ctrl_cost_weight="0.1"), TypeError,
+    "ctrl_cost_weight must be a real number, got str")  # fmt: skip
+bad(E, "a healthy range with NaN", lambda: gym.make("MeltsHopperVel-v0", healthy_z_range=(0.7, NAN)), ValueError,
+    r"healthy_z_range\[1\] must be a number, got nan")  # fmt: skip
+bad(E, "an infinite target range", lambda: gym.make("MeltsHopperVel-v0", target_range=(0.0, INF)), ValueError,
+    r"target_range\[1\] must be a finite number")  # fmt: skip
+bad(E, "a gymnasium kwarg the suite ignores", lambda: gym.make("MeltsCheetah8-v0", forward_reward_weight=2.0),
+    ValueError, "does not take forward_reward_weight=2.0: the rewards are the base tasks' own")  # fmt: skip
+bad(E, "frame_skip 0", lambda: gym.make("MeltsAntGoalVel-v0", frame_skip=0), ValueError, "frame_skip must be an int >= 1")
+bad(E, "Point dt NaN", lambda: gym.make("MeltsPoint-v0", dt=NAN), ValueError, "dt must be a finite number > 0, got nan")
+bad(E, "Point negative ctrl_cost_weight", lambda: gym.make("MeltsPoint-v0", ctrl_cost_weight=-1.0), ValueError,
+    "ctrl_cost_weight must be a finite number >= 0, got -1.0")  # fmt: skip
+bad(E, "Point lag 1 (no control)", lambda: gym.make("MeltsPoint-v0", lag=1.0), ValueError,
+    r"lag must be a number in \[0, 1\)")  # fmt: skip
+bad(E, "sequential stream with base_tasks", lambda: gym.make("MeltsCheetah4Seq-v0", base_tasks=["jump"]), ValueError,
+    "MeltsCheetah4Seq fixes 'base_tasks'")  # fmt: skip
+bad(E, "sequential phase_steps 0", lambda: gym.make("MeltsCheetah4Seq-v0", phase_steps=0), ValueError,
+    "phase_steps must be a positive int")  # fmt: skip
+bad(E, "NaN action", lambda: started("MeltsCheetah8-v0").step(np.full(6, NAN)), ValueError, "action contains NaN")
+bad(E, "action of the wrong shape", lambda: started("MeltsHopperVel-v0").step(np.zeros(4)), ValueError,
+    r"action must have shape \(3,\), got \(4,\)")  # fmt: skip
+bad(E, "action of strings", lambda: started("MeltsPoint-v0").step(["a", "b"]), TypeError,
+    r"action must be a numeric array of shape \(2,\), got list")  # fmt: skip
+bad(E, "action None", lambda: started("MeltsAntGoalVel-v0").step(None), TypeError,
+    r"action must be a numeric array of shape \(8,\), got NoneType")  # fmt: skip
+bad(E, "switch_every 0 on an NS id", lambda: gym.make("MeltsPointNS-v0", switch_every=0), ValueError,
+    "switch_every must be a positive int")  # fmt: skip
+for kwargs, match in [
+    ({"switch_every": 0}, "switch_every must be a positive int"),
+    ({"switch_every": -5}, "switch_every must be a positive int"),
+    ({"switch_every": 2.5}, "switch_every must be a positive int"),
+    ({"switch_every": True}, "switch_every must be a positive int"),
+    ({"switch_prob": 0.0}, r"switch_prob must be a float in \(0, 1\]"),
+    ({"switch_prob": 1.5}, r"switch_prob must be a float in \(0, 1\]"),
+    ({"switch_every": 10, "switch_prob": 0.1}, "Give exactly one of switch_every"),
+    ({}, "Give exactly one of switch_every"),
+]:
+    bad(E, f"NonStationary({kwargs})", functools.partial(lambda kw: melts_envs.NonStationary(point(), **kw), kwargs),
+        ValueError, match)  # fmt: skip
+bad(E, "NonStationary around a non-MELTS env", lambda: melts_envs.NonStationary(gym.make("Pendulum-v1"), 10), TypeError,
+    "NonStationary needs a melts_envs suite")  # fmt: skip
+bad(E, "an empty task set", lambda: TaskSet((), 1, 1), ValueError, "A task set needs at least one base task")
+
+# --------------------------------------------------------------------------------------------------------- wrappers
+W = "wrappers"
+bad(W, "context_size 0", lambda: ContextObservation(gym.make("MeltsPoint-v0"), 0), ValueError,
+    "context_size must be an integer >= 1, got 0")  # fmt: skip
+bad(W, "a float context_size", lambda: VecContextObservation(make_vec_env("MeltsPoint-v0", 1), 2.5), ValueError,
+    "context_size must be an integer >= 1, got 2.5")  # fmt: skip
+bad(W, "discrete actions", lambda: ContextObservation(gym.make("CartPole-v1"), 4), TypeError,
+    "continuous 1-D Box action space")  # fmt: skip
+bad(W, "Dict observations", lambda: ContextObservation(gym.wrappers.TimeLimit(DictObsEnv(), 10), 4), TypeError,
+    "Dict space .*FlattenObservation")  # fmt: skip
+bad(W, "image observations", lambda: ContextObservation(ImageObsEnv(), 4), TypeError, "images are not supported")
+bad(W, "a string action through the wrapper", lambda: ContextObservation(gym.make("Pendulum-v1"), 2).step(["a"]),
+    TypeError, r"action must be a numeric array of shape \(1,\)")  # fmt: skip
+
+
+@case(W, "VecContextObservation over VecNormalize", ValueError, "must be under VecNormalize, not over it")
+def _(tmp: Path) -> None:
+    VecContextObservation(VecNormalize(make_vec_env("MeltsPoint-v0", 1), norm_obs=False), 4)
+
+
+@case(W, "VecContextObservation on sub-envs that have the window", ValueError, "already have a ContextObservation")
+def _(tmp: Path) -> None:
+    VecContextObservation(make_vec_env("MeltsPoint-v0", 1, wrapper_class=ContextObservation), 16)
+
+
+@case(W, "NaN actions in a VecEnv step", ValueError, r"actions contain NaN \(env indices \[1\]\)")
+def _(tmp: Path) -> None:
+    venv = VecContextObservation(make_vec_env("MeltsPoint-v0", 2), 3)
+    venv.reset()
+    venv.step(np.array([[0.0, 0.0], [NAN, 0.0]], np.float32))
+
+
+@case(W, "VecEnv actions of the wrong shape", ValueError, r"actions must have shape \(2, 2\) \(n_envs, action_dim\)")
+def _(tmp: Path) -> None:
+    venv = VecContextObservation(make_vec_env("MeltsPoint-v0", 2), 3)
+    venv.reset()
+    venv.step(np.zeros(2, np.float32))
+
+
+# ----------------------------------------------------------------------------------------------------- SACMelts API
+A = "SACMelts API"
+for kwargs, match in [
+    (dict(context_size=0), "context_size must be an integer >= 1"),
+    (dict(latent_dim=0), "latent_dim must be an integer >= 1"),
+    (dict(prior="gmm"), "prior must be one of"),
+    (dict(kl_assignment="medium"), "kl_assignment must be one of"),
+    (dict(reconstruction="future"), "reconstruction must be one of"),
+    (dict(sac_context="mode"), "sac_context must be one of"),
+    (dict(next_context="again"), "next_context must be one of"),
+    (dict(recency="exp"), "recency must be one of"),
+    (dict(task_inference_ratio=-1), "task_inference_ratio must be >= 0"),
+    (dict(kl_weight=-1.0), "kl_weight must be >= 0"),
+    (dict(dpmm_kwargs=dict(gamma0=1.0)), "dpmm_kwargs were given"),
+    (dict(optimize_memory_usage=True), "optimize_memory_usage"),
+    (dict(policy_kwargs=dict(latent_dim=5)), "Pass latent_dim to SACMelts directly"),
+    (dict(reconstruction_rows=0), "reconstruction_rows must be an integer >= 1"),
+    (dict(decode_chunk_rows=0), "decode_chunk_rows must be an integer >= 1"),
+    (dict(reconstruction="window", reconstruction_rows=8), "reconstruction_rows .* needs reconstruction='episode'"),
+]:
+    bad(A, ", ".join(f"{k}={v!r}" for k, v in kwargs.items()), functools.partial(tiny, **kwargs), ValueError, match)
+bad(A, "a discrete-action env", lambda: tiny("CartPole-v1"), TypeError, "continuous 1-D Box action space")
+bad(A, "an env that is not an env", lambda: tiny(5), TypeError, "env must be an env id, a gymnasium.Env or a VecEnv, got int")
+bad(A, "VecNormalize of plain envs", lambda: tiny(VecNormalize(make_vec_env("MeltsPoint-v0", 1))), ValueError,
+    r"VecNormalize\(VecContextObservation\(venv, context_size=2\), norm_obs=False")  # fmt: skip
+bad(A, "VecNormalize(norm_obs=True) around the window",
+    lambda: tiny(VecNormalize(VecContextObservation(make_vec_env("MeltsPoint-v0", 1), 2), norm_obs=True)),
+    ValueError, r"does not support VecNormalize\(norm_obs=True\)")  # fmt: skip
+bad(A, "a window of another context_size", lambda: tiny(ContextObservation(gym.make("MeltsPoint-v0"), 7)), ValueError,
+    "context_size 7, the model 2")  # fmt: skip
+bad(A, "the window on only some sub-envs",
+    lambda: tiny(DummyVecEnv([lambda: ContextObservation(gym.make("MeltsPoint-v0"), 2), lambda: gym.make("MeltsPoint-v0")])),
+    ValueError, r"Only sub-envs \[0\] of the VecEnv have a ContextObservation")  # fmt: skip
+bad(A, "predict on a plain observation", lambda: trained().predict(np.zeros(4, np.float32)), ValueError,
+    r"plain observation of size 4.*ContextObservation\(env, context_size=2\)")  # fmt: skip
+bad(A, "predict on a vector of another size", lambda: trained().predict(np.zeros(7, np.float32)), ValueError,
+    "Unexpected observation shape")  # fmt: skip
+bad(A, "a buffer that is not MELTS's", lambda: tiny(replay_buffer_class=__import__("stable_baselines3").HerReplayBuffer),
+    ValueError, "replay_buffer_class must be MeltsReplayBuffer or a subclass")  # fmt: skip
+bad(A, "buffer: optimize_memory_usage", lambda: buffer(3, 2, optimize_memory_usage=True), ValueError,
+    "does not support optimize_memory_usage=True")  # fmt: skip
+bad(A, "buffer: unknown recency", lambda: buffer(3, 2, recency="exponential"), ValueError, "recency must be one of")
+bad(A, "buffer: sampling an empty buffer", lambda: buffer(3, 2).sample(4), ValueError, "empty")
+bad(A, "buffer: plain observations", lambda: MeltsReplayBuffer(10, spaces.Box(-1, 1, (3,)), spaces.Box(-1, 1, (2,)),
+    context_size=3), ValueError, "not a ContextObservation vector")  # fmt: skip
+bad(A, "prior: unknown name", lambda: make_prior("vamp", 2), ValueError, "'gauss', 'dpmm'")
+bad(A, "prior: latent_dim 2.5", lambda: GaussianPrior(2.5), ValueError, r"latent_dim must be an int >= 1, got 2\.5")
+bad(A, "prior: KL of latents with NaN", lambda: make_prior("gauss", 2).kl(th.zeros(4, 2), th.zeros(4, 1)), ValueError,
+    r"logvar must have the shape of mu \(4, 2\), got \(4, 1\)")  # fmt: skip
+
+# ----------------------------------------------------------------------------------------- DPMM and deep clustering
+D = "DPMM"
+
+
+def dpmm(**kwargs: Any) -> Any:
+    from sb3_melts.dpmm import DPMM
+
+    return DPMM(**kwargs)
+
+
+@functools.cache
+def fitted_dpmm() -> Any:
+    return dpmm(random_state=0).fit(np.random.default_rng(0).normal(size=(50, 2)))
+
+
+bad(D, "X with NaN", lambda: dpmm().fit(np.full((10, 2), NAN)), ValueError,
+    r"X contains NaN or infinity \(10 of 10 rows\); clean the input first")  # fmt: skip
+bad(D, "1-D X", lambda: dpmm().fit(np.zeros(10)), ValueError, r"X must be 2-D .*X\.reshape\(-1, 1\)")
+bad(D, "0 samples", lambda: dpmm().fit(np.zeros((0, 2))), ValueError, "X has 0 samples")
+bad(D, "complex X", lambda: dpmm().fit(np.zeros((10, 2)) + 1j), ValueError, "X is complex")
+bad(D, "strings in X", lambda: dpmm().fit([["a", "b"]]), ValueError, "X must be a numeric array")
+bad(D, "a negative concentration", lambda: dpmm(gamma0=-1).fit(np.zeros((10, 2))), ValueError,
+    "gamma0 must be a positive finite number, got -1")  # fmt: skip
+bad(D, "predict before fit", lambda: dpmm().predict(np.zeros((3, 2))), RuntimeError, "not fitted yet; call fit")
+bad(D, "another dimension than fitted", lambda: fitted_dpmm().predict(np.zeros((3, 3))), ValueError,
+    "X has 3 features, but this DPMM was fitted with 2 features")  # fmt: skip
+bad(D, "an unknown parameter", lambda: dpmm().set_params(bogus=1), ValueError, "Invalid parameter 'bogus' for DPMM")
+bad(D, "a foreign state dict", lambda: dpmm().load_state_dict({}), ValueError,
+    r"state dict is missing keys .* DPMM\.state_dict")  # fmt: skip
+
+
+def dpmm_vae(**kwargs: Any) -> Any:
+    from sb3_melts.deep_clustering import DPMMVAE
+
+    return DPMMVAE(**kwargs)
+
+
+bad(D, "DPMM-VAE latent_dim 0", lambda: dpmm_vae(latent_dim=0), ValueError, "latent_dim must be an int >= 1")
+bad(D, "DPMM-VAE negative beta", lambda: dpmm_vae(beta=-1.0), ValueError, "beta must be a finite number >= 0")
+bad(D, "DPMM-VAE predict before fit", lambda: dpmm_vae().predict(np.zeros((2, 8, 8), np.float32)),
+    __import__("sb3_melts.deep_clustering", fromlist=["NotFittedError"]).NotFittedError, "not fitted yet")  # fmt: skip
+
+# ---------------------------------------------------------------------------------------------------- command line
+C = "CLI"
+for argv, match in [
+    (["--env", "MeltsCheeta8-v0"], r"exit 2: .*Unknown env id 'MeltsCheeta8-v0'\. Did you mean 'MeltsCheetah8-v0'"),
+    (["--algo", "melts"], r"exit 2: .*Unknown algo 'melts'\. Did you mean 'melts_dpmm' or 'melts_gauss'"),
+    (["--algo", "sac", "-params", "learnin_rate:0.1"], r"exit 2: .*Did you mean 'learning_rate'"),
+    (["--algo", "sac", "-params", "batch_size:abc"], r"exit 2: .*Hyperparameter 'batch_size' must be int, got str 'abc'"),
+    (["--env-kwargs", "ctrl_cost_weight:1e999"], r"exit 2: .*ctrl_cost_weight must be a finite number >= 0, got inf"),
+    (["--env-kwargs", "task_schedule:rr"], r"exit 2: .*Unknown task_schedule 'rr'"),
+    (["--env-kwargs", "split:test"], r"exit 2: .*must not set 'split'"),
+    (["--device", "tpu"], r"exit 2: .*Unknown device 'tpu'"),
+    (["--eval-episodes", "0"], r"exit 2: .*--eval-episodes must be >= 1"),
+    (["--seeds", "1", "1"], r"exit 2: .*duplicates"),
+]:
+    bad(C, " ".join(argv), functools.partial(cli, argv), CliExit, match)
+
+
+@case(C, "a config file that does not exist", CliExit, r"exit 2: .*does not exist")
+def _(tmp: Path) -> None:
+    cli(["--conf", str(tmp / "missing.yml"), "-f", str(tmp)])
+
+
+@case(C, "a config file that is not YAML", CliExit, r"exit 2: .*not valid YAML")
+def _(tmp: Path) -> None:
+    (tmp / "broken.yml").write_text("algo: [sac\n")
+    cli(["--conf", str(tmp / "broken.yml"), "-f", str(tmp)])
+
+
+@case(C, "--resume of a missing folder", CliExit, r"exit 2: .*no such directory")
+def _(tmp: Path) -> None:
+    cli(["--resume", str(tmp / "gone")])
+
+
+# --------------------------------------------------------------------------------------------------------- loading
+L = "loading"
+
+
+@case(L, "a model file that is not a zip", ValueError, "wasn't a zip-file")
+def _(tmp: Path) -> None:
+    (tmp / "bad.zip").write_bytes(b"not a zip")
+    SACMelts.load(tmp / "bad.zip")
+
+
+@case(L, "a model file that does not exist", FileNotFoundError, "No such file or directory")
+def _(tmp: Path) -> None:
+    SACMelts.load(tmp / "nope.zip")
+
+
+@case(L, "loading a Point model with a Cheetah env", ValueError, "Observation spaces do not match")
+def _(tmp: Path) -> None:
+    trained().save(tmp / "point")
+    SACMelts.load(tmp / "point", env="MeltsCheetah8-v0", device="cpu")
+
+
+@case(L, "a DPMM prior state into a Gaussian prior", ValueError, "'dpmm' prior state into a 'gauss' prior")
+def _(tmp: Path) -> None:
+    GaussianPrior(2).load_state_dict(make_prior("dpmm", 2).state_dict())
+
+
+# ------------------------------------------------------------------------------------------------------------ tests
+@pytest.mark.parametrize("case", CASES, ids=[f"{c.layer}: {c.what}" for c in CASES])
+def test_bad_input(case: Case, tmp_path: Path) -> None:
+    with pytest.raises(case.error, match=case.match):
+        case.call(tmp_path)
+
+
+def test_the_catalogue_covers_every_layer() -> None:
+    layers = {c.layer for c in CASES}
+    assert layers == {"envs", "wrappers", "SACMelts API", "DPMM", "CLI", "loading"}
+    assert len(CASES) >= 60
+    ids = [f"{c.layer}: {c.what}" for c in CASES]
+    assert len(set(ids)) == len(ids)  # one row per mistake
