@@ -114,14 +114,18 @@ class CliExit(Exception):
     """``main(argv)`` exited: ``str()`` is ``"exit <code>: <what stderr says after argparse's 'error:'>"``."""
 
 
-def cli(argv: list[str]) -> None:
+def cli(argv: list[str], log_folder: Path | None = None) -> None:
+    """Run the CLI on ``argv``; with ``log_folder``, also check that the refused run wrote nothing there."""
     from sb3_melts.cli.main import main
 
     stderr = io.StringIO()
+    if log_folder is not None:
+        argv = [*argv, "-f", str(log_folder)]
     try:
         with contextlib.redirect_stderr(stderr):
             main(argv)
     except SystemExit as stop:
+        assert log_folder is None or not log_folder.exists() or not any(log_folder.iterdir()), "a run folder was written"
         message = stderr.getvalue().partition(" error: ")[2]
         raise CliExit(f"exit {stop.code}: {' '.join(message.split())}") from None
 
@@ -380,19 +384,24 @@ for argv, match in [
     (["--device", "tpu"], r"exit 2: .*Unknown device 'tpu'"),
     (["--eval-episodes", "0"], r"exit 2: .*--eval-episodes must be >= 1"),
     (["--seeds", "1", "1"], r"exit 2: .*duplicates"),
+    (["--algo", "sac", "-params", "learning_rate:-1.0"], r"exit 2: Bad hyperparameters for --algo sac .*learning rate: -1\.0"),
+    (["--algo", "melts_dpmm", "-params", "context_size:0"], r"exit 2: .*context_size must be an integer >= 1, got 0"),
+    (["--algo", "sac", "-params", "train_freq:(0.5,'step')"], r"exit 2: .*'train_freq' must be int \| tuple\[int, str\]"),
+    (["--algo", "sac", "-params", "policy_kwargs:dict(net_arch='big')"], r"exit 2: .*'policy_kwargs\.net_arch' must be list"),
+    (["--env", "Pendulum-v1"], r"exit 2: Pendulum-v1 is not a task suite .*use a melts_envs id"),
 ]:
-    bad(C, " ".join(argv), functools.partial(cli, argv), CliExit, match)
+    CASES.append(Case(C, " ".join(argv), lambda tmp, argv=argv: cli(argv, tmp / "logs"), CliExit, match))
 
 
 @case(C, "a config file that does not exist", CliExit, r"exit 2: .*does not exist")
 def _(tmp: Path) -> None:
-    cli(["--conf", str(tmp / "missing.yml"), "-f", str(tmp)])
+    cli(["--conf", str(tmp / "missing.yml")], tmp / "logs")
 
 
 @case(C, "a config file that is not YAML", CliExit, r"exit 2: .*not valid YAML")
 def _(tmp: Path) -> None:
     (tmp / "broken.yml").write_text("algo: [sac\n")
-    cli(["--conf", str(tmp / "broken.yml"), "-f", str(tmp)])
+    cli(["--conf", str(tmp / "broken.yml")], tmp / "logs")
 
 
 @case(C, "--resume of a missing folder", CliExit, r"exit 2: .*no such directory")
