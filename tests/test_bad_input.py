@@ -21,6 +21,7 @@ import numpy as np
 import pytest
 import torch as th
 from gymnasium import spaces
+from sklearn.exceptions import NotFittedError
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
@@ -344,18 +345,23 @@ def fitted_dpmm() -> Any:
     return dpmm(random_state=0).fit(np.random.default_rng(0).normal(size=(50, 2)))
 
 
-bad(D, "X with NaN", lambda: dpmm().fit(np.full((10, 2), NAN)), ValueError,
-    r"X contains NaN or infinity \(10 of 10 rows\); clean the input first")  # fmt: skip
-bad(D, "1-D X", lambda: dpmm().fit(np.zeros(10)), ValueError, r"X must be 2-D .*X\.reshape\(-1, 1\)")
-bad(D, "0 samples", lambda: dpmm().fit(np.zeros((0, 2))), ValueError, "X has 0 samples")
-bad(D, "complex X", lambda: dpmm().fit(np.zeros((10, 2)) + 1j), ValueError, "X is complex")
-bad(D, "strings in X", lambda: dpmm().fit([["a", "b"]]), ValueError, "X must be a numeric array")
+IMAGES = np.random.default_rng(0).random((8, 8, 8)).astype(np.float32)
+bad(D, "X with NaN", lambda: dpmm().fit(np.full((10, 2), NAN)), ValueError, "Input X contains NaN")
+bad(D, "X with infinity", lambda: dpmm().fit(np.full((10, 2), INF)), ValueError, "Input X contains infinity")
+bad(D, "1-D X", lambda: dpmm().fit(np.zeros(10)), ValueError,
+    r"Expected 2D array, got 1D array instead(.|\n)*reshape\(-1, 1\)")  # fmt: skip
+bad(D, "0 samples", lambda: dpmm().fit(np.zeros((0, 2))), ValueError, r"Found array with 0 sample\(s\)")
+bad(D, "complex X", lambda: dpmm().fit(np.zeros((10, 2)) + 1j), ValueError, "Complex data not supported")
+bad(D, "strings in X", lambda: dpmm().fit([["a", "b"]]), ValueError, "could not convert string to float")
+bad(D, "values too large to square", lambda: dpmm().fit(np.full((10, 2), 1e200)), ValueError,
+    r"X has values of magnitude above 1e\+100; rescale the data")  # fmt: skip
 bad(D, "a negative concentration", lambda: dpmm(gamma0=-1).fit(np.zeros((10, 2))), ValueError,
-    "gamma0 must be a positive finite number, got -1")  # fmt: skip
-bad(D, "predict before fit", lambda: dpmm().predict(np.zeros((3, 2))), RuntimeError, "not fitted yet; call fit")
+    r"The 'gamma0' parameter of DPMM must be a float in the range \(0.0, inf\)\. Got -1 instead")  # fmt: skip
+bad(D, "predict before fit", lambda: dpmm().predict(np.zeros((3, 2))), NotFittedError,
+    "This DPMM instance is not fitted yet. Call 'fit'")  # fmt: skip
 bad(D, "another dimension than fitted", lambda: fitted_dpmm().predict(np.zeros((3, 3))), ValueError,
-    "X has 3 features, but this DPMM was fitted with 2 features")  # fmt: skip
-bad(D, "an unknown parameter", lambda: dpmm().set_params(bogus=1), ValueError, "Invalid parameter 'bogus' for DPMM")
+    "X has 3 features, but DPMM is expecting 2 features as input")  # fmt: skip
+bad(D, "an unknown parameter", lambda: dpmm().set_params(bogus=1), ValueError, "Invalid parameter 'bogus' for estimator DPMM")
 bad(D, "a foreign state dict", lambda: dpmm().load_state_dict({}), ValueError,
     r"state dict is missing keys .* DPMM\.state_dict")  # fmt: skip
 
@@ -366,10 +372,13 @@ def dpmm_vae(**kwargs: Any) -> Any:
     return DPMMVAE(**kwargs)
 
 
-bad(D, "DPMM-VAE latent_dim 0", lambda: dpmm_vae(latent_dim=0), ValueError, "latent_dim must be an int >= 1")
-bad(D, "DPMM-VAE negative beta", lambda: dpmm_vae(beta=-1.0), ValueError, "beta must be a finite number >= 0")
-bad(D, "DPMM-VAE predict before fit", lambda: dpmm_vae().predict(np.zeros((2, 8, 8), np.float32)),
-    __import__("sb3_melts.deep_clustering", fromlist=["NotFittedError"]).NotFittedError, "not fitted yet")  # fmt: skip
+bad(D, "DPMM-VAE latent_dim 0", lambda: dpmm_vae(latent_dim=0, epochs=1).fit(IMAGES), ValueError,
+    r"The 'latent_dim' parameter of DPMMVAE must be an int in the range \[1, inf\)")  # fmt: skip
+bad(D, "DPMM-VAE negative beta", lambda: dpmm_vae(beta=-1.0, epochs=1).fit(IMAGES), ValueError,
+    r"The 'beta' parameter of DPMMVAE must be a float in the range \[0.0, inf\)")  # fmt: skip
+bad(D, "DPMM-VAE predict before fit", lambda: dpmm_vae().predict(IMAGES), NotFittedError, "DPMMVAE instance is not fitted")
+bad(D, "DPMM-VAE colour images", lambda: dpmm_vae(epochs=1).fit(np.zeros((4, 8, 8, 3), np.float32)), ValueError,
+    r"images must have shape \(N, H, W\) or \(N, 1, H, W\) \(single channel\), got \(4, 8, 8, 3\)")  # fmt: skip
 
 # ---------------------------------------------------------------------------------------------------- command line
 C = "CLI"
