@@ -216,6 +216,12 @@ bad(E, "sequential stream with base_tasks", lambda: gym.make("MeltsCheetah4Seq-v
     "MeltsCheetah4Seq fixes 'base_tasks'")  # fmt: skip
 bad(E, "sequential phase_steps 0", lambda: gym.make("MeltsCheetah4Seq-v0", phase_steps=0), ValueError,
     "phase_steps must be a positive int")  # fmt: skip
+bad(E, "sequential start_step < 0", lambda: gym.make("MeltsCheetah4Seq-v0", start_step=-1), ValueError,
+    "start_step must be a non-negative int")  # fmt: skip
+bad(E, "a negative alive bonus", lambda: gym.make("MeltsWalkerVel-v0", healthy_reward=-1.0), ValueError,
+    "healthy_reward must be a finite number >= 0, got -1.0")  # fmt: skip
+bad(E, "an Ant kwarg the suite ignores", lambda: gym.make("MeltsAntGoalVel-v0", contact_cost_weight=1.0), ValueError,
+    "MeltsAntEnv does not take contact_cost_weight=1.0")  # fmt: skip
 bad(E, "NaN action", lambda: started("MeltsCheetah8-v0").step(np.full(6, NAN)), ValueError, "action contains NaN")
 bad(E, "action of the wrong shape", lambda: started("MeltsHopperVel-v0").step(np.zeros(4)), ValueError,
     r"action must have shape \(3,\), got \(4,\)")  # fmt: skip
@@ -252,6 +258,9 @@ bad(W, "discrete actions", lambda: ContextObservation(gym.make("CartPole-v1"), 4
 bad(W, "Dict observations", lambda: ContextObservation(gym.wrappers.TimeLimit(DictObsEnv(), 10), 4), TypeError,
     "Dict space .*FlattenObservation")  # fmt: skip
 bad(W, "image observations", lambda: ContextObservation(ImageObsEnv(), 4), TypeError, "images are not supported")
+bad(W, "an action of another size through the wrapper",
+    lambda: ContextObservation(gym.make("Pendulum-v1"), 2).step(np.zeros(2, np.float32)), ValueError,
+    r"action must have shape \(1,\), got \(2,\)")  # fmt: skip
 bad(W, "a string action through the wrapper", lambda: ContextObservation(gym.make("Pendulum-v1"), 2).step(["a"]),
     TypeError, r"action must be a numeric array of shape \(1,\)")  # fmt: skip
 
@@ -271,6 +280,25 @@ def _(tmp: Path) -> None:
     venv = VecContextObservation(make_vec_env("MeltsPoint-v0", 2), 3)
     venv.reset()
     venv.step(np.array([[0.0, 0.0], [NAN, 0.0]], np.float32))
+
+
+@case(W, "VecEnv actions of strings", TypeError, r"actions must be a numeric array of shape \(2, 2\)")
+def _(tmp: Path) -> None:
+    venv = VecContextObservation(make_vec_env("MeltsPoint-v0", 2), 3)
+    venv.reset()
+    venv.step([["a", "b"], ["c", "d"]])
+
+
+@case(W, "step_wait without step_async", RuntimeError, r"step_wait\(\) without step_async\(\)")
+def _(tmp: Path) -> None:
+    venv = VecContextObservation(make_vec_env("MeltsPoint-v0", 2), 3)
+    venv.reset()
+    venv.step_wait()
+
+
+@case(W, "a VecEnv window of another context_size", ValueError, r"context_size \[3\], the model 2")
+def _(tmp: Path) -> None:
+    tiny(make_vec_env("MeltsPoint-v0", 2, wrapper_class=ContextObservation, wrapper_kwargs=dict(context_size=3)))
 
 
 @case(W, "VecEnv actions of the wrong shape", ValueError, r"actions must have shape \(2, 2\) \(n_envs, action_dim\)")
