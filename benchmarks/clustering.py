@@ -73,12 +73,66 @@ def fmt3(values: list[float]) -> str:
     return f"{m:.3f} ± {h:.3f}"
 
 
+def quote_rows(path: Path, rows: dict[str, dict[str, list[float]]]) -> set[str]:
+    """Add the baseline rows of an earlier run that this run did not make (never the DPMM-VAE's); return their names."""
+    earlier = json.loads(path.read_text())["rows"]
+    quoted = set()
+    for name, method, _ in VARIANTS:
+        if name not in rows and name in earlier and method != "dpmm-vae":
+            rows[name] = earlier[name]
+            quoted.add(name)
+    return quoted
+
+
+def quote_curves(path: Path, curves: dict[str, list[dict[str, Any]]], switch: tuple[int, ...]) -> set[str]:
+    """Add an earlier run's dynamic-classes curves of the baselines (same schedule only); return their names."""
+    if not path.exists():
+        return set()
+    old = json.loads(path.read_text())
+    if tuple(old["switch_epochs"]) != tuple(switch):
+        return set()
+    quoted = {m for m in old["curves"] if m not in curves and m != "dpmm-vae"}
+    curves.update({m: old["curves"][m] for m in quoted})
+    return quoted
+
+
+def dpmm_vae_targets(rows: dict[str, dict[str, list[float]]], seeds: list[int]) -> list[str]:
+    """Issue 12's digits targets, per seed: K in 8-13, Hungarian >= 80 %, many-to-one >= 90 %; ahead of GMVAE-10."""
+    out = []
+    for name in ("dpmm-vae (soft)", "dpmm-vae (hard)"):
+        r = rows.get(name)
+        if r is None:
+            continue
+        per_seed = list(zip(seeds, r["n_clusters"], r["hungarian_accuracy"], r["many_to_one_accuracy"], strict=False))
+        ok_k = all(8 <= k <= 13 for _, k, _, _ in per_seed)
+        ok_h = all(h >= 0.8 for _, _, h, _ in per_seed)
+        ok_m = all(m >= 0.9 for _, _, _, m in per_seed)
+        cells = "; ".join(f"seed {s}: K {k:.0f}, {100 * h:.1f} / {100 * m:.1f} %" for s, k, h, m in per_seed)
+        out.append(f"* {name} per seed (K, Hungarian / many-to-one): {cells}")
+        out.append(f"  * [{'x' if ok_k else ' '}] K within 8-13 on every seed")
+        mean_h, mean_m = 100 * np.mean(r["hungarian_accuracy"]), 100 * np.mean(r["many_to_one_accuracy"])
+        out.append(f"  * [{'x' if ok_h else ' '}] Hungarian >= 80 % on every seed (mean {mean_h:.1f} %)")
+        out.append(f"  * [{'x' if ok_m else ' '}] many-to-one >= 90 % on every seed (mean {mean_m:.1f} %)")
+        if "gmvae10" in rows:
+            g = float(np.mean(rows["gmvae10"]["hungarian_accuracy"]))
+            ahead = float(np.mean(r["hungarian_accuracy"])) > g
+            out.append(f"  * [{'x' if ahead else ' '}] Hungarian ahead of GMVAE-10 ({100 * g:.1f} %)")
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--seeds", default="0,1,2")
     p.add_argument("--epochs", type=int, default=60)
     p.add_argument("--dynamic-epochs", type=int, default=60, help="0 skips the dynamic-classes experiment")
     p.add_argument("--variants", default="all", help="comma list of row names, or all")
+    p.add_argument("--dynamic-methods", default="all", help="comma list of methods for the dynamic-classes run, or all")
+    p.add_argument(
+        "--quote",
+        default=None,
+        help="a clustering.json of an earlier run: its baseline rows not run here are quoted in the table "
+        "(marked 'quoted'); for reruns after changes that touch only the DPMM-VAE",
+    )
     p.add_argument("--out", default=str(Path(__file__).parent / "results"))
     args = p.parse_args(argv)
     th.set_num_threads(1)
@@ -110,15 +164,19 @@ def main(argv: list[str] | None = None) -> int:
         seed_seconds[seed] = time.perf_counter() - t_seed
 
     curves: dict[str, list[dict[str, Any]]] = {}
+    dyn_quoted: set[str] = set()
     if args.dynamic_epochs > 0:
         n = args.dynamic_epochs
         switch = (n // 4, n // 2, 3 * n // 4)
         train, test = data.train_test_split(0.2, seed=seeds[0])
         t0 = time.perf_counter()
+        dyn_methods = list(METHODS) if args.dynamic_methods == "all" else args.dynamic_methods.split(",")
         curves = dynamic_classes(
-            list(METHODS), train, test, n_epochs=n, switch_epochs=switch, seed=seeds[0], verbose=1, **DIGITS_DEFAULTS
+            dyn_methods, train, test, n_epochs=n, switch_epochs=switch, seed=seeds[0], verbose=1, **DIGITS_DEFAULTS
         )
         dyn_seconds = time.perf_counter() - t0
+        if args.quote:
+            dyn_quoted = quote_curves(Path(args.quote).with_name("dynamic_classes.json"), curves, switch)
         plot_dynamic_classes(
             curves,
             out / "dynamic_classes.png",
@@ -128,8 +186,9 @@ def main(argv: list[str] | None = None) -> int:
         (out / "dynamic_classes.json").write_text(json.dumps({"switch_epochs": switch, "curves": curves}))
 
     # ---------------------------------------------------------------- report
+    quoted = quote_rows(Path(args.quote), rows) if args.quote else set()
+    variants = [v for v in VARIANTS if v[0] in rows]
     dp = rows.get("dpmm-vae (soft)")
-    baselines = [n for n, m, _ in variants if m != "dpmm-vae"]
     lines = [
         "# Deep clustering on digits (DPMM-VAE vs fixed-K baselines)",
         "",
@@ -150,35 +209,20 @@ def main(argv: list[str] | None = None) -> int:
     ]
     for name, method, _ in variants:
         r = rows[name]
+        label = f"{name} (quoted)" if name in quoted else name
         lines.append(
-            f"| {name} | {fmt(r['n_clusters'], False)} | {fmt(r['hungarian_accuracy'], True)} | "
+            f"| {label} | {fmt(r['n_clusters'], False)} | {fmt(r['hungarian_accuracy'], True)} | "
             f"{fmt(r['many_to_one_accuracy'], True)} | {fmt3(r['nmi'])} | {fmt3(r['ari'])} | "
             f"{np.mean(r['seconds']):.0f} | {PAPER_TABLE_I.get(method, '') if 'hard' not in name else ''} |"
         )
     lines.append("")
+    if quoted:
+        lines.append(f"Rows marked *quoted* were not rerun: they come from `{args.quote}` (same seeds and splits).  ")
     per_seed = ", ".join(f"seed {s}: {t / 60:.1f} min" for s, t in seed_seconds.items())
-    lines.append(f"Wall time per seed (all methods): {per_seed}")
-    if dp is not None and baselines:
-        best_h = max(baselines, key=lambda n: np.mean(rows[n]["hungarian_accuracy"]))
-        best_m = max(baselines, key=lambda n: np.mean(rows[n]["many_to_one_accuracy"]))
-        best_n = max(baselines, key=lambda n: np.mean(rows[n]["nmi"]))
-        dm = np.mean(dp["many_to_one_accuracy"])
-        lines += [
-            "",
-            "## Against the target (DPMM-VAE >= 90 % with K discovered, ahead of every fixed-K baseline)",
-            "",
-            f"* DPMM-VAE (soft) many-to-one accuracy {100 * dm:.1f} % with K = {np.mean(dp['n_clusters']):.1f} found "
-            f"(target 90 %: {'met' if dm >= 0.9 else 'NOT met'}).",
-            f"* Best baseline by many-to-one: {best_m} {100 * np.mean(rows[best_m]['many_to_one_accuracy']):.1f} % "
-            f"(DPMM-VAE {'ahead' if dm > np.mean(rows[best_m]['many_to_one_accuracy']) else 'NOT ahead'}).",
-            f"* Best baseline by Hungarian: {best_h} {100 * np.mean(rows[best_h]['hungarian_accuracy']):.1f} % vs DPMM-VAE "
-            f"{100 * np.mean(dp['hungarian_accuracy']):.1f} % (one-to-one penalises the DPMM's sub-clusters).",
-            f"* Best baseline by NMI: {best_n} {np.mean(rows[best_n]['nmi']):.3f} vs DPMM-VAE {np.mean(dp['nmi']):.3f}.",
-            f"* Time ratio DPMM-VAE / VAE+GMM10 in this run: "
-            f"{np.mean(dp['seconds']) / max(np.mean(rows['vae+gmm10']['seconds']), 1e-9):.2f}x"
-            if "vae+gmm10" in rows
-            else "",
-        ]
+    lines.append(f"Wall time per seed (the methods run here): {per_seed}")
+    if dp is not None:
+        lines += ["", "## Against the targets (issue 12)", ""]
+        lines += dpmm_vae_targets(rows, seeds)
     if curves:
         lines += [
             "",
@@ -199,7 +243,15 @@ def main(argv: list[str] | None = None) -> int:
                 f"hung {100 * rs[e]['hungarian_accuracy']:.0f}"
                 for e in ends
             ]
-            lines.append(f"| {method} | " + " | ".join(cells) + " |")
+            lines.append(f"| {method}{' (quoted)' if method in dyn_quoted else ''} | " + " | ".join(cells) + " |")
+        if "dpmm-vae" in curves:
+            rs = curves["dpmm-vae"]
+            ok = [abs(rs[e]["n_clusters"] - rs[e]["n_classes"]) <= 2 for e in ends]
+            lines += [
+                "",
+                f"* [{'x' if all(ok) else ' '}] DPMM-VAE K within ±2 of the classes seen at the end of every stage: "
+                + ", ".join(f"K {rs[e]['n_clusters']} for {rs[e]['n_classes']}" for e in ends),
+            ]
     (out / "clustering.md").write_text("\n".join(lines) + "\n")
     (out / "clustering.json").write_text(json.dumps({"rows": rows, "seed_seconds": seed_seconds}, indent=1))
     print("\n".join(lines))

@@ -36,7 +36,7 @@ from sklearn.exceptions import ConvergenceWarning  # noqa: E402
 from sklearn.metrics import adjusted_rand_score, normalized_mutual_info_score  # noqa: E402
 from sklearn.mixture import BayesianGaussianMixture, GaussianMixture  # noqa: E402
 
-from sb3_melts.dpmm import DPMM  # noqa: E402
+from sb3_melts.dpmm import DPMM, MELTS_BNPY_PRIOR  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -152,6 +152,9 @@ def make_fitter(name: str, K_true: int, seed: int) -> Any:
     if name == "ours":
         # the library's defaults; warm_start as MELTS's task prior sets it (the grow and MELTS cases refit warm)
         return DPMM(warm_start=True, random_state=seed, **OURS_KWARGS)
+    if name == "melts_prior":
+        # the same estimator with the prior MELTS passes to bnpy (mean 0, E[sigma^2] = 0.1 absolute)
+        return DPMM(warm_start=True, random_state=seed, **{**OURS_KWARGS, **MELTS_BNPY_PRIOR})
     if name == "skbgm":
         return BayesianGaussianMixture(
             n_components=20, covariance_type="diag", weight_concentration_prior_type="dirichlet_process",
@@ -293,7 +296,8 @@ def write_report(rows: list[Row], args: argparse.Namespace, wall: float, load: t
         "(the cores are shared: compare times within this run, i.e. the ratios)",
         f"* Seeds: {args.seeds}; `ours` = `DPMM(warm_start=True, random_state=seed"
         + "".join(f", {k}={v!r}" for k, v in OURS_KWARGS.items())
-        + f")`, the library's defaults otherwise ({_ours_defaults()}); "
+        + f")`, the library's defaults otherwise ({_ours_defaults()}); `melts_prior` = the same with "
+        f"{MELTS_BNPY_PRIOR} (the prior MELTS passes to bnpy); "
         "`skbgm` = BayesianGaussianMixture(dirichlet_process, diag, 20 "
         "components, max_iter=500, warm_start=True); `gmm_trueK` = GaussianMixture(true K, diag, k-means init).",
         "* K = components with weight > 1 % per seed; ARI median (min) over seeds; ll = held-out log-likelihood per point "
@@ -319,16 +323,18 @@ def write_report(rows: list[Row], args: argparse.Namespace, wall: float, load: t
             )
         for fitter, (k, ari, ll, t) in BNPY.get(case, {}).items():
             lines.append(f"| {case} | {fitter} (quoted) | {k} | | {ari} | | {ll:.3f} | {t:.2f} | | |")
-    lines += ["", "## Targets (issue 4)", ""]
-    lines += check_targets(rows)
+    for fitter in ("ours", "melts_prior"):
+        if any(r["fitter"].startswith(fitter) for r in rows):
+            lines += ["", f"## Targets (issue 4): {fitter}", ""]
+            lines += check_targets(rows, fitter)
     path.write_text("\n".join(lines) + "\n")
     return path
 
 
-def check_targets(rows: list[Row]) -> list[str]:
+def check_targets(rows: list[Row], ours: str = "ours") -> list[str]:
     out = []
 
-    def get(case: str, fitter: str = "ours") -> Row | None:
+    def get(case: str, fitter: str = ours) -> Row | None:
         m = [r for r in rows if r["case"] == case and r["fitter"].startswith(fitter)]
         return m[0] if m else None
 
@@ -354,8 +360,8 @@ def check_targets(rows: list[Row]) -> list[str]:
         line(all(8 <= k <= 20 for k in r["Ks"]) and r["ari_min"] >= 0.46,
              f"digits_D8: K {r['K']} in [8, 20], ARI median {r['ari_med']:.3f} "
              f"worst {r['ari_min']:.3f} (>= 0.46)")  # fmt: skip
-    r = get("melts_N4096", "ours warm")
-    c = get("melts_N4096", "ours cold")
+    r = get("melts_N4096", f"{ours} warm")
+    c = get("melts_N4096", f"{ours} cold")
     if r is not None and c is not None:
         line(max(r["time"], c["time"]) <= 0.15,
              f"melts_N4096: cold fit {c['time']:.3f} s wall / {c['cpu']:.3f} s CPU, warm refit {r['time']:.3f} s wall / "
@@ -363,7 +369,7 @@ def check_targets(rows: list[Row]) -> list[str]:
     r = get("sep_N100000")
     if r is not None:
         line(r["time"] < 0.75, f"sep_N100000: {r['time']:.3f} s wall / {r['cpu']:.3f} s CPU (< 0.75 s; bnpy_melts 7.2 s)")
-    ratio = ratio_to(rows, "sep_N20000", "ours", "skbgm")
+    ratio = ratio_to(rows, "sep_N20000", ours, "skbgm")
     if ratio is not None:
         line(ratio >= 20, f"sep_N20000: {ratio:.1f}x faster than skbgm in this run (>= 20x)")
     return out
@@ -376,7 +382,10 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--seeds", type=int, nargs="+", default=None, help="data/fitter seeds (default 0 1 2)")
     parser.add_argument(
-        "--fitters", nargs="+", default=["ours", "skbgm", "gmm_trueK"], help="a subset of ours, skbgm, gmm_trueK"
+        "--fitters",
+        nargs="+",
+        default=["ours", "melts_prior", "skbgm", "gmm_trueK"],
+        help="a subset of ours, melts_prior (ours with MELTS's bnpy prior), skbgm, gmm_trueK",
     )
     parser.add_argument("--dpmm-kwargs", default="{}", help="JSON keyword arguments of our DPMM, e.g. '{\"sF\": 0.3}'")
     parser.add_argument("--out", default=None, help="report path (default benchmarks/results/dpmm[_quick].md)")
@@ -400,7 +409,8 @@ def main(argv: list[str] | None = None) -> int:
         rows += run_static("hard_N20000", lambda s: case_hard(20000, s), fitters, args.seeds)
     rows += run_static("single_N20000", lambda s: case_single(20000, s), fitters, args.seeds)
     rows += run_grow(fitters, args.seeds)
-    rows += run_melts([f for f in ("ours", "skbgm") if f in fitters], args.seeds, n_epochs=3 if args.quick else 6)
+    melts_fitters = [f for f in ("ours", "melts_prior", "skbgm") if f in fitters]
+    rows += run_melts(melts_fitters, args.seeds, n_epochs=3 if args.quick else 6)
     rows += run_static("digits_D8", case_digits, fitters, args.seeds)
     path = write_report(rows, args, time.perf_counter() - t0, load)
     print(path.read_text())

@@ -2,10 +2,11 @@
 The DPMM on task latents dumped from MELTS runs: which lever fixes the over-splitting (issue 12).
 
 Each dump is an ``.npz`` with ``latents`` (N, D) posterior means, ``base_task_id`` (or ``base_task_ids``) (N,),
-optionally ``log_var`` (N, D) and ``mask_count`` (N,) (the number of real transitions in each latent's window). For every dump this fits the DPMM
-with each lever alone and in combination, on the same points, and reports K (components with more than 1 % of the
-weight, and all of them), ARI and NMI of the clusters against the base tasks, the accepted moves, and what the latents
-look like (their spread against sF, how far the short-context windows lie from their task's centre).
+optionally ``log_var`` (N, D) and ``mask_count`` (N,) (the number of real transitions in each latent's window). For
+every dump this fits the DPMM with each lever alone and in combination, on the same points, and reports K (components
+with more than 1 % of the weight, and all of them), ARI and NMI of the clusters against the base tasks, the accepted
+moves, and what the latents look like (their spread against sF, how far the short-context windows lie from their
+task's centre).
 
     python benchmarks/dpmm_latents.py dumps/*.npz          # writes benchmarks/results/dpmm_latents.md
     python benchmarks/dpmm_latents.py run.npz --seeds 0 1 2 --out /tmp/latents.md
@@ -67,7 +68,8 @@ def load_dump(path: Path) -> dict[str, np.ndarray]:
 def describe(data: dict[str, np.ndarray]) -> dict[str, float]:
     """The latents' geometry: spread of the means, posterior variances, short-context windows against full ones."""
     mu, y = data["latents"].astype(np.float64), data["base_task_id"]
-    out = {"n": float(len(mu)), "dim": float(mu.shape[1]), "tasks": float(len(np.unique(y))), "std_means": float(mu.std(0).mean())}
+    out = {"n": float(len(mu)), "dim": float(mu.shape[1]), "tasks": float(len(np.unique(y)))}
+    out["std_means"] = float(mu.std(0).mean())
     centres = np.stack([mu[y == t].mean(0) for t in np.unique(y)])
     within = np.mean([mu[y == t].std(0).mean() for t in np.unique(y)])
     gaps = [np.linalg.norm(a - b) for i, a in enumerate(centres) for b in centres[i + 1 :]]
@@ -81,13 +83,12 @@ def describe(data: dict[str, np.ndarray]) -> dict[str, float]:
         idx = np.searchsorted(np.unique(y), y)
         dist = np.linalg.norm(mu - centres[idx], axis=1)
         scale = max(float(np.median(dist[full])), 1e-12)
-        out.update(
-            share_full_context=float(full.mean()),
-            dist_short_over_full=float(np.median(dist[m <= max(1, m.max() // 4)]) / scale) if np.any(m <= m.max() // 4) else np.nan,
-        )
-        if "log_var" in data:
+        short = m <= max(1, m.max() // 4)
+        out["share_full_context"] = float(full.mean())
+        out["dist_short_over_full"] = float(np.median(dist[short]) / scale) if np.any(short) else np.nan
+        if "log_var" in data and np.any(short):
             v = np.exp(data["log_var"]).mean(1)
-            out["var_short_over_full"] = float(np.median(v[m <= max(1, m.max() // 4)]) / max(np.median(v[full]), 1e-12))
+            out["var_short_over_full"] = float(np.median(v[short]) / max(np.median(v[full]), 1e-12))
     return out
 
 
@@ -145,7 +146,7 @@ def main(argv: list[str] | None = None) -> int:
         geo = describe(data)
         lines += [f"## {path.name}", "", "| " + " | ".join(geo) + " |", "|" + "---|" * len(geo)]
         lines.append("| " + " | ".join(f"{v:.3g}" for v in geo.values()) + " |")
-        lines += ["", "| lever | fitted | K | K (>1 %) | ARI | NMI | moves b/m/d | CPU s |", "|---|---|---|---|---|---|---|---|"]
+        lines += ["", "| lever | fitted | K | K (>1 %) | ARI | NMI | moves b/m/d | CPU s |", "|---" * 8 + "|"]
         for name, kwargs, what, min_context in LEVERS:
             runs = [fit_lever(data, kwargs, what, min_context, s) for s in args.seeds]
             if not runs[0]:

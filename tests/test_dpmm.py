@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from sklearn.metrics import adjusted_rand_score
 
-from sb3_melts.dpmm import DPMM
+from sb3_melts.dpmm import DPMM, MELTS_BNPY_PRIOR
 from sb3_melts.dpmm.elbo import make_prior
 from sb3_melts.dpmm.memo import MemoState
 from sb3_melts.dpmm.moves import BirthSettings, merge_moves, try_birth
@@ -42,8 +42,15 @@ def test_recovers_k_on_well_separated_data(fitted5):
     assert adjusted_rand_score(y, model.predict(X)) > 0.99
     assert model.means_.shape == (5, 3) and model.covariances_.shape == (5, 3) and model.weights_.shape == (5,)
     np.testing.assert_allclose(model.weights_.sum(), 1.0)
-    # the covariances are E[sigma^2] of the posterior, close to the true 0.25
-    np.testing.assert_allclose(model.covariances_, 0.25, rtol=0.3)
+    # the covariances are E[sigma^2] of the posterior: the clusters' scatter plus the prior's D + 2 - 2 pseudo-points
+    # of the data's variance (sF = 1), over nu0 + N_k - 2; near the true 0.25, widened by the prior
+    sd = model.state_dict()
+    beta0, nu0 = sd["prior_beta"] * sd["scale"] ** 2, sd["prior_nu"]
+    for k in range(5):
+        pts = X[model.labels_ == k]
+        expected = (beta0 + ((pts - pts.mean(0)) ** 2).sum(0)) / (nu0 + len(pts) - 2)
+        np.testing.assert_allclose(model.covariances_[k], expected, rtol=1e-3)
+    np.testing.assert_allclose(model.covariances_, 0.25, rtol=0.8)
     assert np.all(np.diff(model.counts_) <= 1e-9)  # sorted by size
 
 
@@ -139,8 +146,14 @@ def test_warm_start_births_a_cluster_for_a_new_group():
     assert model.n_components_ == 4
     assert adjusted_rand_score(y4, model.predict(X4)) > 0.99
     assert_monotone(model.elbo_trace_)
-    # the prior is the one of the first fit (MELTS's refits silently switched to sF = 1.0; we do not)
-    np.testing.assert_allclose(model.state_dict()["prior_beta"] / (model.state_dict()["prior_nu"] - 2), 0.1)
+    # the data-dependent prior follows the data of each fit: E[sigma^2] = sF * var(X4) per dimension
+    sd = model.state_dict()
+    np.testing.assert_allclose(sd["prior_beta"] / (sd["prior_nu"] - 2) * sd["scale"] ** 2, X4.var(0))
+    np.testing.assert_allclose(sd["center"], X4.mean(0))
+    # bnpy's fixed prior stays the first fit's (MELTS's refits silently switched to sF = 1.0; ours do not)
+    fixed = DPMM(warm_start=True, random_state=0, **MELTS_BNPY_PRIOR).fit(X3).fit(X4)
+    assert fixed.n_components_ == 4
+    np.testing.assert_allclose(fixed.state_dict()["prior_beta"] / (fixed.state_dict()["prior_nu"] - 2), 0.1)
 
 
 def test_warm_refits_track_groups_that_vanish_and_appear():

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 from sklearn.metrics import adjusted_rand_score
 
-from sb3_melts.dpmm import DPMM
+from sb3_melts.dpmm import DPMM, MELTS_BNPY_PRIOR
 
-DATA_PRIOR = {"prior_mean": "data", "ecov_mat": "covdata"}
+DATA_PRIOR = {"prior_mean": "data", "ecov_mat": "covdata"}  # the defaults, spelt out
 
 
 def two_close_groups(seed=0, n=300):
@@ -42,8 +42,8 @@ def test_data_prior_gives_the_same_clusters_when_the_data_are_shifted_or_scaled(
 def test_fixed_prior_depends_on_where_the_data_sit_and_the_data_prior_does_not():
     X, y = two_close_groups()
     # bnpy's prior (mean 0, E[sigma^2] = sF in absolute units): two groups at the origin, one far from it
-    assert DPMM(random_state=0).fit(X).n_components_ == 2
-    assert DPMM(random_state=0).fit(X + 1e4).n_components_ == 1
+    assert DPMM(random_state=0, **MELTS_BNPY_PRIOR).fit(X).n_components_ == 2
+    assert DPMM(random_state=0, **MELTS_BNPY_PRIOR).fit(X + 1e4).n_components_ == 1
     for offset in (0.0, 1e4):
         model = DPMM(random_state=0, **DATA_PRIOR).fit(X + offset)
         assert model.n_components_ == 2 and adjusted_rand_score(y, model.labels_) == 1.0
@@ -62,7 +62,7 @@ def test_data_prior_is_recomputed_on_every_fit_and_warm_refits_follow_a_rescalin
 def test_a_constant_dimension_keeps_unit_scale():
     X, _ = five_groups(seed=2)
     X[:, 2] = 3.0
-    model = DPMM(random_state=0, **DATA_PRIOR).fit(X)
+    model = DPMM(random_state=0, sF=0.3, **DATA_PRIOR).fit(X)
     assert model.n_components_ == 5 and np.all(np.isfinite(model.covariances_))
     assert model.state_dict()["scale"][2] == 1.0
 
@@ -87,7 +87,7 @@ def test_variances_enter_the_expected_sufficient_statistics():
     np.testing.assert_allclose(model.means_[0], X.mean(0), rtol=1e-3)
     # an uncertain point prefers the wide cluster: its variance costs v * E[lambda_k], more under a narrow cluster
     narrow_wide = np.concatenate([rng.normal(0.0, 0.05, (500, 1)), rng.normal(3.0, 0.5, (500, 1))])
-    fitted = DPMM(random_state=0).fit(narrow_wide)
+    fitted = DPMM(random_state=0, **MELTS_BNPY_PRIOR).fit(narrow_wide)
     assert fitted.n_components_ == 2
     wide = int(np.argmax(fitted.covariances_[:, 0]))
     x = np.array([[0.2]])

@@ -12,9 +12,10 @@ from sb3_melts.deep_clustering.base import VAEClusterer
 from sb3_melts.dpmm import DPMM
 from sb3_melts.task_inference.priors import DPMMPrior
 
-#: DPMM settings that differ from :class:`sb3_melts.dpmm.DPMM`'s defaults for the image latents (see
-#: docs/deep_clustering.md for the measurements behind them)
-DEFAULT_DPMM_KWARGS: dict[str, Any] = {"sF": 0.3}
+#: DPMM settings that differ from :class:`sb3_melts.dpmm.DPMM`'s defaults for the image latents: none. The DPMM's
+#: data-dependent prior (centred on the latents, E[sigma^2] = the latents' variance) replaces the absolute sF = 0.3
+#: that the image latents needed before (docs/deep_clustering.md has the measurements)
+DEFAULT_DPMM_KWARGS: dict[str, Any] = {}
 
 #: what the DPMM is refitted on at the end of an epoch
 PRIOR_FIT_DATA = ("samples", "means", "posteriors")

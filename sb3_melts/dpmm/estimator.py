@@ -18,6 +18,9 @@ from sb3_melts.dpmm.elbo import LOG_2PI, elbo_terms, expected_weights, local_ste
 from sb3_melts.dpmm.memo import MemoState, state_X2
 from sb3_melts.dpmm.moves import BirthSettings, delete_moves, merge_moves, sort_move, try_birth
 
+#: the prior MELTS passes to bnpy (mean 0, E[sigma^2] = 0.1 in the data's units): ``DPMM(**MELTS_BNPY_PRIOR)``
+MELTS_BNPY_PRIOR: dict[str, Any] = {"prior_mean": "zero", "ecov_mat": "eye", "sF": 0.1}
+
 _MAX_ABS = 1e100
 # A dimension whose spread is below this (relative to its magnitude) is constant: it is not rescaled.
 _CONSTANT_SPREAD = 1e-12
@@ -28,14 +31,16 @@ class DPMM(ClusterMixin, DensityMixin, BaseEstimator):
     Dirichlet process mixture of diagonal Gaussians fitted by memoized online variational Bayes with birth, merge
     and delete moves (Hughes & Sudderth 2013, as in bnpy's ``memoVB`` with ``DPMixtureModel`` + ``DiagGauss``).
 
-    The defaults are the values MELTS passes to bnpy (gamma0 = 5, sF = 0.1, 5 batches, 2 laps, births in lap 1 with
-    4 fresh components and a minimum size of 16, merges in lap 2, one component at the start). The moves are stronger
-    than bnpy's at those settings (see ``docs/dpmm.md``): birth proposals are extended to all points of their target
-    before they are judged, merges are chained until none helps and light components get delete moves.
+    The schedule is the one MELTS passes to bnpy (gamma0 = 5, 5 batches, 2 laps, births in lap 1 with 4 fresh components
+    and a minimum size of 16, merges in lap 2, one component at the start). The prior is centred on the data and scaled
+    by their variance, as scikit-learn's mixtures do (``MELTS_BNPY_PRIOR`` restores the authors' fixed prior of mean 0
+    and E[sigma^2] = 0.1). The moves are stronger than bnpy's at those settings (see ``docs/dpmm.md``): birth proposals
+    are extended to all points of their target before they are judged, merges are chained until none helps and light
+    components get delete moves.
 
     :param gamma0: concentration of the stick-breaking prior Beta(1, gamma0)
     :param sF: prior expected variance per dimension (bnpy's ``sF``), in units of the data's variance with
-        ``ecov_mat="covdata"``
+        ``ecov_mat="covdata"`` (1: the prior expects clusters as wide as the data, as scikit-learn's mixtures)
     :param ecov_mat: ``"eye"``: the prior's E[sigma^2] is sF in every dimension, whatever the data's scale (bnpy's
         default, MELTS); ``"covdata"``: sF times the variance of the data being fitted, per dimension, so a fit does
         not depend on the data's units
@@ -97,9 +102,9 @@ class DPMM(ClusterMixin, DensityMixin, BaseEstimator):
     def __init__(
         self,
         gamma0: float = 5.0,
-        sF: float = 0.1,
-        ecov_mat: Literal["eye", "covdata"] = "eye",
-        prior_mean: Literal["zero", "data"] = "zero",
+        sF: float = 1.0,
+        ecov_mat: Literal["eye", "covdata"] = "covdata",
+        prior_mean: Literal["zero", "data"] = "data",
         kappa0: float = 1e-4,
         nu0: float | None = None,
         n_batches: int = 5,
