@@ -134,7 +134,8 @@ class DPMMPrior(GaussianPrior):
     :param kl_assignment: ``"soft"``: KL_n = sum_k r_nk KL(q_n || N(m_k, diag s_k^2)) (eq. 29);
         ``"hard"``: the KL to the most likely cluster (eq. 28). Responsibilities r_nk are computed by the DPMM on the
         sampled latents (as the reference does) and held constant.
-    :param dpmm_kwargs: keyword arguments of :class:`sb3_melts.dpmm.DPMM` (its defaults are MELTS's settings)
+    :param dpmm_kwargs: keyword arguments of :class:`sb3_melts.dpmm.DPMM` (its defaults: MELTS's schedule with a
+        data-dependent prior; ``sb3_melts.dpmm.MELTS_BNPY_PRIOR`` is the authors' prior)
     :param seed: ``random_state`` of the DPMM when ``dpmm_kwargs`` does not set one
     """
 
