@@ -216,6 +216,16 @@ def test_state_dict_round_trip_gives_identical_outputs(fitted5):
     np.testing.assert_array_equal(a.elbo_trace_, original.elbo_trace_)
 
 
+def test_state_dict_of_the_former_format_loads_with_its_prior(fitted5):
+    model, X, _ = fitted5
+    old = DPMM(random_state=0, **MELTS_BNPY_PRIOR).fit(X).state_dict()
+    for key in ("center", "scale", "param_prior_mean"):  # what a state dict written before the data prior lacks
+        old.pop(key)
+    restored = DPMM().load_state_dict(old)
+    assert restored.prior_mean == "zero" and restored.ecov_mat == "eye" and restored.sF == 0.1
+    np.testing.assert_array_equal(restored.predict(X), DPMM(random_state=0, **MELTS_BNPY_PRIOR).fit(X).predict(X))
+
+
 def test_state_dict_saves_to_npz_without_pickle(fitted5, tmp_path):
     model, X, _ = fitted5
     for estimator in (model, DPMM(nu0=6.0, random_state=np.random.default_rng(5)).fit(X)):

@@ -95,6 +95,8 @@ def load_state_dict(model: DPMM, state: dict[str, Any]) -> DPMM:
             params[name] = value.item() if isinstance(value, np.generic) else value
     if "nu0" in params and params["nu0"] is not None and np.isnan(params["nu0"]):
         params["nu0"] = None
+    if "center" not in state:  # written before the data-dependent prior existed: its mean was 0
+        params.setdefault("prior_mean", "zero")
     rs = params.pop("random_state", -1)
     params["random_state"] = int(rs) if rs is not None and int(rs) >= 0 else None
     if "rng_state" in state and params["random_state"] is None:  # a Generator (or None, in older state dicts)
