@@ -10,7 +10,8 @@ from sklearn.metrics import adjusted_rand_score
 from sb3_melts.dpmm import DPMM, MELTS_BNPY_PRIOR
 from sb3_melts.dpmm.elbo import make_prior
 from sb3_melts.dpmm.memo import MemoState
-from sb3_melts.dpmm.moves import BirthSettings, merge_moves, try_birth
+from sb3_melts.dpmm.birth import BirthSettings, try_birth
+from sb3_melts.dpmm.moves import merge_moves
 
 
 def blobs(n_per, centers, scale=0.5, seed=0):
@@ -217,7 +218,7 @@ def test_state_dict_round_trip_gives_identical_outputs(fitted5):
 
 
 def test_state_dict_of_the_former_format_loads_with_its_prior(fitted5):
-    model, X, _ = fitted5
+    _, X, _ = fitted5
     old = DPMM(random_state=0, **MELTS_BNPY_PRIOR).fit(X).state_dict()
     for key in ("center", "scale", "param_prior_mean"):  # what a state dict written before the data prior lacks
         old.pop(key)

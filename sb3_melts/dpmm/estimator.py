@@ -16,7 +16,8 @@ from sklearn.utils.validation import check_is_fitted, validate_data
 from sb3_melts.dpmm import persistence
 from sb3_melts.dpmm.elbo import LOG_2PI, elbo_terms, expected_weights, local_step, make_prior
 from sb3_melts.dpmm.memo import MemoState, state_X2
-from sb3_melts.dpmm.moves import BirthSettings, delete_moves, merge_moves, sort_move, try_birth
+from sb3_melts.dpmm.birth import BirthSettings, try_birth
+from sb3_melts.dpmm.moves import delete_moves, merge_moves, sort_move
 
 #: the prior MELTS passes to bnpy (mean 0, E[sigma^2] = 0.1 in the data's units): ``DPMM(**MELTS_BNPY_PRIOR)``
 MELTS_BNPY_PRIOR: dict[str, Any] = {"prior_mean": "zero", "ecov_mat": "eye", "sF": 0.1}

@@ -87,6 +87,17 @@ class MemoState:
             self._store_batch_stats(b, self.R[self.batch(b)])
         self.refresh()
 
+    def recompute_columns(self, cols: np.ndarray) -> None:
+        """Recompute the per-batch statistics of some columns from the stored responsibilities, then the ELBO."""
+        for b in range(self.n_batches):
+            sl = self.batch(b)
+            r = self.R[sl][:, cols]
+            self.Nb[b, cols] = r.sum(0)
+            self.Sxb[b, cols] = r.T @ self.X[sl]
+            self.Sxxb[b, cols] = r.T @ self.X2[sl]
+            self.Hb[b, cols] = -np.sum(r * np.log(np.maximum(r, 1e-300)), axis=0)
+        self.refresh()
+
     def refresh(self) -> None:
         """Whole-data statistics, optimal global parameters and ELBO for the stored batch statistics."""
         self.N = np.maximum(self.Nb.sum(0), 0.0)
