@@ -52,16 +52,35 @@ LEVERS: list[tuple[str, dict[str, Any], str, float]] = [
     ("data prior, samples, full context", DATA_PRIOR, "samples", 1.0),
     ("data prior, posteriors, full context", DATA_PRIOR, "posteriors", 1.0),
     ("data prior, means, half context", DATA_PRIOR, "means", 0.5),
+    ("data prior, means, full context", DATA_PRIOR, "means", 1.0),
+    ("bnpy prior, means, full context", MELTS_PRIOR, "means", 1.0),
 ]
 
 
-def load_dump(path: Path) -> dict[str, np.ndarray]:
+def load_dump(path: Path, protocol: argparse.Namespace | None = None) -> dict[str, np.ndarray]:
+    """
+    :param path: the dump
+    :param protocol: ``episodes``, ``episode_length``, ``context_size`` and ``posterior_std`` of the command line: when
+        the dump lacks ``mask_count`` (MetaEvalCallback's dumps do), it is rebuilt from where evaluate_tasks picks its
+        latents (evenly over ``episodes`` episodes of ``episode_length`` steps, one window of at most ``context_size``
+        transitions per step); when it lacks ``log_var``, every posterior gets the standard deviation ``posterior_std``
+    """
     with np.load(path, allow_pickle=False) as archive:
         data = {k: archive[k] for k in archive.files}
     if "base_task_ids" in data:  # MetaEvalCallback's test-episode dumps
         data["base_task_id"] = data.pop("base_task_ids")
     if "latents" not in data or "base_task_id" not in data:
         raise ValueError(f"{path}: a dump needs 'latents' and 'base_task_id', got {sorted(data)}")
+    n = len(data["latents"])
+    if protocol is not None and protocol.episodes and "mask_count" not in data:
+        total = protocol.episodes * protocol.episode_length
+        pick = np.unique(np.linspace(0, total - 1, min(n, total)).astype(np.int64))
+        if len(pick) != n:
+            steps = f"{protocol.episodes} x {protocol.episode_length} steps"
+            raise ValueError(f"{path}: {n} latents, but an even pick over {steps} gives {len(pick)}")
+        data["mask_count"] = np.minimum(pick % protocol.episode_length, protocol.context_size)
+    if protocol is not None and protocol.posterior_std and "log_var" not in data:
+        data["log_var"] = np.full(data["latents"].shape, 2.0 * np.log(protocol.posterior_std))
     return data
 
 
@@ -74,6 +93,10 @@ def describe(data: dict[str, np.ndarray]) -> dict[str, float]:
     within = np.mean([mu[y == t].std(0).mean() for t in np.unique(y)])
     gaps = [np.linalg.norm(a - b) for i, a in enumerate(centres) for b in centres[i + 1 :]]
     out.update(within_task_std=float(within), min_centre_gap=float(min(gaps)) if gaps else float("nan"))
+    # the prior's E[sigma^2] per dimension against the variance inside a task: bnpy's is an absolute 0.1, the data
+    # prior's is sF = 1 times the whole data's variance (which includes the spread between the tasks)
+    within_var = float(np.mean([mu[y == t].var(0).mean() for t in np.unique(y)]))
+    out.update(data_var=float(mu.var(0).mean()), within_task_var=within_var, within_var_over_bnpy_sF=within_var / 0.1)
     if "log_var" in data:
         out["mean_posterior_var"] = float(np.exp(data["log_var"]).mean())
     if "mask_count" in data:
@@ -123,11 +146,34 @@ def fit_lever(data: dict[str, np.ndarray], kwargs: dict[str, Any], what: str, mi
     }
 
 
+def refit_moves(data: dict[str, np.ndarray], kwargs: dict[str, Any], n_refits: int, seed: int) -> list[dict[str, Any]]:
+    """
+    A cold fit and ``n_refits`` warm refits as the RL loop makes them (``warm_start=True``), each on fresh samples
+    z = mu + sigma * eps of the same windows: the moves each refit accepts, K and ARI after it.
+    """
+    mu, y = data["latents"].astype(np.float64), data["base_task_id"]
+    sd = np.sqrt(np.exp(data["log_var"]))
+    rng = np.random.default_rng(seed)
+    model = DPMM(random_state=seed, warm_start=True, **kwargs)
+    out = []
+    for _ in range(n_refits + 1):
+        model.fit(mu + sd * rng.standard_normal(mu.shape))
+        out.append({"K": int(model.n_components_), "ARI": adjusted_rand_score(y, model.predict(mu)), **model.moves_})
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("dumps", nargs="+", type=Path)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--out", type=Path, default=RESULTS / "dpmm_latents.md")
+    parser.add_argument("--episodes", type=int, default=0, help="episodes of the dump (rebuilds mask_count); 0: none")
+    parser.add_argument("--episode-length", type=int, default=200, help="steps per episode (with --episodes)")
+    parser.add_argument("--context-size", type=int, default=16, help="transitions in a full window (with --episodes)")
+    parser.add_argument(
+        "--posterior-std", type=float, default=0.0, help="posterior std assumed for every latent of a dump without log_var"
+    )
+    parser.add_argument("--refits", type=int, default=3, help="warm refits after the cold fit in the moves table")
     args = parser.parse_args(argv)
     lines = [
         "# The DPMM on MELTS task latents (issue 12)",
@@ -139,10 +185,21 @@ def main(argv: list[str] | None = None) -> int:
         f"* bnpy prior = {MELTS_PRIOR}; data prior = {DATA_PRIOR}. samples: z = mu + sigma * eps (MELTS fits samples); "
         "posteriors: mu with X_var = sigma^2; full / half context: only windows with at least that share of real "
         "transitions are fitted (all are scored).",
-        "",
     ]
+    if args.episodes:
+        lines.append(
+            f"* Dumps without mask_count: rebuilt from evaluate_tasks' even pick over {args.episodes} episodes of "
+            f"{args.episode_length} steps, windows of at most {args.context_size} transitions (step t holds min(t, "
+            f"{args.context_size}))."
+        )
+    if args.posterior_std:
+        lines.append(
+            f"* Dumps without log_var: every posterior std ASSUMED {args.posterior_std} (not measured per window); the "
+            "samples and posteriors rows depend on that assumption."
+        )
+    lines.append("")
     for path in args.dumps:
-        data = load_dump(path)
+        data = load_dump(path, args)
         geo = describe(data)
         lines += [f"## {path.name}", "", "| " + " | ".join(geo) + " |", "|" + "---|" * len(geo)]
         lines.append("| " + " | ".join(f"{v:.3g}" for v in geo.values()) + " |")
@@ -159,6 +216,15 @@ def main(argv: list[str] | None = None) -> int:
                 f"| {'/'.join(map(str, moves))} | {np.median([r['cpu'] for r in runs]):.2f} |"
             )
             print(lines[-1], flush=True)
+        if "log_var" in data:
+            lines += ["", "Moves per refit (samples, cold fit then warm refits; seed 0): births/merges/deletes, K, ARI", ""]
+            lines.append("| prior | " + " | ".join(f"fit {i}" for i in range(args.refits + 1)) + " |")
+            lines.append("|---" * (args.refits + 2) + "|")
+            for pname, kwargs in (("bnpy prior", MELTS_PRIOR), ("data prior", DATA_PRIOR)):
+                seq = refit_moves(data, kwargs, args.refits, args.seeds[0])
+                cells = [f"{r['births']}/{r['merges']}/{r['deletes']}, K {r['K']}, ARI {r['ARI']:.2f}" for r in seq]
+                lines.append(f"| {pname} | " + " | ".join(cells) + " |")
+                print(lines[-1], flush=True)
         lines.append("")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text("\n".join(lines) + "\n")
