@@ -10,10 +10,11 @@ Writes every figure as PNG and as PDF (one set per env):
   the mean over seeds with a 95 % Student-t interval;
 - ``base_task_returns_<env>.png``: the last evaluation's return per base task, mean and 95 % interval over seeds;
 - ``n_components_<env>.png``: the DPMM's number of clusters K over training (DPMM runs only);
-- ``dpmm_scores_<env>.png``: ARI and NMI of the DPMM clusters against the true base tasks over training;
+- ``dpmm_scores_<env>.png``: ARI and NMI of the DPMM clusters against the true base tasks over training, under both
+  protocols (test-episode steps, solid; replay-buffer windows of the train tasks as in the paper's Fig. 15, dashed);
 - ``ns_recovery_<env>.png``: steps to recover after a task switch over training (non-stationary envs);
 - ``latent_tsne_<algo>_<env>_seed<s>_<n>.png``: t-SNE of the last evaluation's latents, coloured by the true base task
-  and by the DPMM cluster (the paper's Fig. 15), one per run that has latents.
+  and by the DPMM cluster (with K used, ARI and NMI), one row per protocol (the paper's Fig. 15), one per run.
 """
 
 from __future__ import annotations
@@ -129,7 +130,9 @@ def _groups(runs: list[Run]) -> dict[str, dict[str, list[Run]]]:
     return out
 
 
-def _draw_curves(ax, by_algo: dict[str, list[Run]], column: str, with_seed_count: bool) -> bool:
+def _draw_curves(
+    ax, by_algo: dict[str, list[Run]], column: str, with_seed_count: bool, suffix: str = "", linestyle: str = "-"
+) -> bool:
     """Draw one mean curve with its 95 % band per algorithm; return whether anything was drawn."""
     drawn = False
     for algo, runs in sorted(by_algo.items()):
@@ -138,8 +141,8 @@ def _draw_curves(ax, by_algo: dict[str, list[Run]], column: str, with_seed_count
         if not np.any(keep):
             continue
         mean, low, high = mean_interval(table[:, keep])
-        label = f"{algo} ({len(runs)} seed{'s' * (len(runs) > 1)})" if with_seed_count else algo
-        ax.plot(steps[keep], mean, marker="o", markersize=3, label=label)
+        label = (f"{algo} ({len(runs)} seed{'s' * (len(runs) > 1)})" if with_seed_count else algo) + suffix
+        ax.plot(steps[keep], mean, marker="o", markersize=3, label=label, linestyle=linestyle)
         ax.fill_between(steps[keep], low, high, alpha=0.25)
         drawn = True
     return drawn
@@ -208,7 +211,10 @@ def _scores_figure(env: str, by_algo: dict[str, list[Run]], stem: str) -> list[s
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
     drawn = False
     for ax, column, name in zip(axes, ("dpmm_ari", "dpmm_nmi"), ("ARI", "NMI"), strict=True):
-        drawn |= _draw_curves(ax, by_algo, column, with_seed_count=False)
+        drawn |= _draw_curves(ax, by_algo, column, with_seed_count=False, suffix=" (test episodes)")
+        drawn |= _draw_curves(
+            ax, by_algo, f"{column}_buffer", with_seed_count=False, suffix=" (buffer windows)", linestyle="--"
+        )
         ax.set_xscale("log")
         ax.set_xlabel("environment steps")
         ax.set_ylabel(f"{name} (clusters vs base tasks)")
@@ -265,41 +271,59 @@ def latest_latents(run: Run) -> str | None:
     return max(files, key=lambda p: int(os.path.basename(p)[len("latents_") : -len(".npz")]))
 
 
-def plot_latent_tsne(runs: list[Run], out: str, seed: int = 0) -> list[str]:
-    """t-SNE of each run's last latents, coloured by true base task and by DPMM cluster."""
-    import matplotlib.pyplot as plt
+#: the two protocols a latents file can hold: its key prefix and what it is
+PROTOCOLS = (("", "test-episode steps"), ("buffer_", "replay-buffer windows of the train tasks (Fig. 15 protocol)"))
+
+
+def _embed(latents: np.ndarray, seed: int) -> np.ndarray:
     from sklearn.manifold import TSNE
+
+    if latents.shape[1] <= 2:
+        return np.pad(latents, ((0, 0), (0, 2 - latents.shape[1])))
+    perplexity = float(min(30.0, (len(latents) - 1) / 3.0))
+    return TSNE(n_components=2, init="pca", perplexity=perplexity, random_state=seed).fit_transform(latents)
+
+
+def plot_latent_tsne(runs: list[Run], out: str, seed: int = 0) -> list[str]:
+    """
+    t-SNE of each run's last latents, coloured by true base task and by DPMM cluster (with K used, ARI and NMI), one
+    row per protocol the latents file holds (test-episode steps; replay-buffer windows of the train tasks).
+    """
+    import matplotlib.pyplot as plt
+
+    from sb3_melts.common.clustering_metrics import ari, nmi
 
     written = []
     for run in runs:
         path = latest_latents(run)
         if path is None:
             continue
-        data = np.load(path, allow_pickle=False)
-        latents, ids, clusters = data["latents"], data["base_task_ids"], data["clusters"]
-        names = [str(n) for n in data["base_tasks"]]
-        if len(latents) < 5:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {key: data[key] for key in data.files}
+        names = [str(n) for n in arrays["base_tasks"]]
+        rows = [(p, what) for p, what in PROTOCOLS if f"{p}latents" in arrays and len(arrays[f"{p}latents"]) >= 5]
+        if not rows:
             continue
-        if latents.shape[1] > 2:
-            perplexity = float(min(30.0, (len(latents) - 1) / 3.0))
-            embedded = TSNE(n_components=2, init="pca", perplexity=perplexity, random_state=seed).fit_transform(latents)
-        else:
-            embedded = np.pad(latents, ((0, 0), (0, 2 - latents.shape[1])))
-        has_clusters = bool(np.any(clusters >= 0))
-        fig, axes = plt.subplots(1, 1 + has_clusters, figsize=(5.5 * (1 + has_clusters), 4.8), squeeze=False)
-        ax = axes[0, 0]
-        for i in np.unique(ids):
-            pick = ids == i
-            ax.scatter(embedded[pick, 0], embedded[pick, 1], s=6, label=names[i] if 0 <= i < len(names) else str(i))
-        ax.set_title("coloured by true base task")
-        ax.legend(markerscale=3, fontsize=7)
-        if has_clusters:
-            ax = axes[0, 1]
-            for c in np.unique(clusters):
-                pick = clusters == c
-                ax.scatter(embedded[pick, 0], embedded[pick, 1], s=6, label=f"cluster {c}")
-            ax.set_title(f"coloured by DPMM cluster (K = {len(np.unique(clusters))} used)")
+        has_clusters = any(np.any(arrays[f"{p}clusters"] >= 0) for p, _ in rows)
+        size = (5.5 * (1 + has_clusters), 4.8 * len(rows))
+        fig, axes = plt.subplots(len(rows), 1 + has_clusters, figsize=size, squeeze=False)
+        for row, (prefix, what) in enumerate(rows):
+            ids, clusters = arrays[f"{prefix}base_task_ids"], arrays[f"{prefix}clusters"]
+            embedded = _embed(arrays[f"{prefix}latents"], seed)
+            ax = axes[row, 0]
+            for i in np.unique(ids):
+                pick = ids == i
+                ax.scatter(embedded[pick, 0], embedded[pick, 1], s=6, label=names[i] if 0 <= i < len(names) else str(i))
+            ax.set_title(f"{what}: true base task", fontsize=9)
             ax.legend(markerscale=3, fontsize=7)
+            if has_clusters and np.any(clusters >= 0):
+                ax = axes[row, 1]
+                for c in np.unique(clusters):
+                    pick = clusters == c
+                    ax.scatter(embedded[pick, 0], embedded[pick, 1], s=6, label=f"cluster {c}")
+                scores = f"ARI {ari(ids, clusters):.2f}, NMI {nmi(ids, clusters):.2f}"
+                ax.set_title(f"DPMM cluster (K used = {len(np.unique(clusters))}, {scores})", fontsize=9)
+                ax.legend(markerscale=3, fontsize=7)
         step = os.path.basename(path)[len("latents_") : -len(".npz")]
         fig.suptitle(f"{run.algo} on {run.env}, seed {run.seed}: latent t-SNE at {step} steps")
         fig.tight_layout()

@@ -119,36 +119,106 @@ class OracleClusterModel(LinearPolicy):
     class _Prior:
         n_components = 3
 
-    def __init__(self, shuffle: bool) -> None:
+    def __init__(self, clusters: str, replay_buffer=None) -> None:
         super().__init__(4 + 3 + 2)
-        self.shuffle = shuffle
+        self.clusters = clusters  # "exact", "shuffled" or "split" (each base task in two clusters)
         self.prior = self._Prior()
         self.prior_name = "dpmm"
+        if replay_buffer is not None:
+            self.replay_buffer = replay_buffer
 
     def infer_task(self, obs):
-        onehot = np.asarray(obs)[:, 4:7]
+        obs = np.asarray(obs)
+        onehot = obs[:, 4:7]
         clusters = onehot.argmax(axis=1)
-        if self.shuffle:
+        if self.clusters == "shuffled":
             clusters = np.random.default_rng(0).permutation(clusters)
+        elif self.clusters == "split":
+            clusters = 2 * clusters + (obs[:, 0] > 0)
         return onehot + 0.01, clusters
+
+
+def oracle_buffer(n_episodes: int = 12, length: int = 25, seed: int = 0):
+    """A MeltsReplayBuffer of episodes of the 3 base tasks in turn, whose plain observations hold the oracle's one-hot
+    features at 4:7 (as TaskInObservation's do): OracleClusterModel reads the true task from every packed window."""
+    from gymnasium import spaces
+
+    from sb3_melts.common.buffers import MeltsReplayBuffer
+    from sb3_melts.common.wrappers import ContextLayout
+
+    layout = ContextLayout(obs_dim=9, action_dim=2, context_size=4)
+    flat = spaces.Box(-np.inf, np.inf, (layout.flat_dim,), np.float32)
+    buffer = MeltsReplayBuffer(1000, flat, spaces.Box(-1, 1, (2,), np.float32), device="cpu", context_size=4)
+    rng = np.random.default_rng(seed)
+    for episode in range(n_episodes):
+        task = episode % 3
+        for t in range(length):
+            obs = np.zeros((1, layout.flat_dim), np.float32)
+            obs[0, :4] = rng.normal(size=4)
+            obs[0, 4 + task] = 1.0
+            done = np.array([t == length - 1])
+            buffer.add(obs, obs, rng.uniform(-1, 1, (1, 2)), rng.normal(size=1), done, [{"base_task_id": task}])
+    return buffer
+
+
+@pytest.mark.parametrize("clusters", ["exact", "shuffled", "split"])
+def test_cluster_scores_of_both_protocols(tmp_path, clusters):
+    """Known clusterings, scored under both protocols: the test episodes (TaskInObservation's features) and the
+    replay-buffer windows of the train tasks (the paper's Fig. 15 protocol; 300 stored transitions, 200 drawn)."""
+    from sklearn.metrics import adjusted_rand_score, normalized_mutual_info_score
+
+    env = TaskInObservation(gym.make("MeltsPoint-v0", split="test"))
+    model = OracleClusterModel(clusters, oracle_buffer())
+    model.num_timesteps = 0
+    callback = MetaEvalCallback(env, eval_freq=100, log_path=str(tmp_path), latent_points=200, verbose=0)
+    model.logger = Logger()
+    model.get_env = lambda: None
+    model.save = lambda path: open(path, "wb").close()
+    callback.init_callback(model)
+    callback.evaluate()
+    records = model.logger.records
+    with open(tmp_path / "eval.csv") as file:
+        (row,) = list(csv.DictReader(file))
+    data = np.load(tmp_path / "latents" / "latents_0.npz")
+    assert data["buffer_latents"].shape == (200, 3) and data["latents"].shape == (200, 3)
+    # each drawn window comes with the base task the buffer stored for it (the oracle's latent is that task's one-hot)
+    np.testing.assert_array_equal(data["buffer_base_task_ids"], data["buffer_latents"].argmax(axis=1))
+    for prefix, suffix in (("", ""), ("buffer_", "_buffer")):
+        ids, found = data[f"{prefix}base_task_ids"], data[f"{prefix}clusters"]
+        assert set(np.unique(ids)) == {0, 1, 2}
+        ari, nmi, k_used = (float(row[f"dpmm_{name}{suffix}"]) for name in ("ari", "nmi", "k_used"))
+        tb = f"eval/dpmm/{prefix}"
+        assert [records[f"{tb}{name}"] for name in ("ari", "nmi", "k_used")] == pytest.approx([ari, nmi, k_used], abs=1e-6)
+        if clusters == "exact":
+            assert (k_used, ari, nmi) == (3, pytest.approx(1.0), pytest.approx(1.0))
+        elif clusters == "shuffled":
+            assert k_used == 3 and abs(ari) < 0.1 and nmi < 0.1
+        else:  # each base task split in two: K used 6, scored as scikit-learn scores it
+            assert k_used == 6 and 0.3 < ari < 0.8 and 0.6 < nmi < 0.9, (ari, nmi)
+            assert ari == pytest.approx(adjusted_rand_score(ids, found))
+            assert nmi == pytest.approx(normalized_mutual_info_score(ids, found))
+    assert float(row["dpmm_k"]) == records["eval/dpmm/n_components"] == 3  # the prior's K, not the K used
+
+
+class Logger:
+    """What MetaEvalCallback needs of SB3's logger: the last value of each key."""
+
+    def __init__(self):
+        self.records = {}
+
+    def record(self, key, value, exclude=None):
+        self.records[key] = value
+
+    def dump(self, step=0):
+        pass
 
 
 @pytest.mark.parametrize("shuffle", [False, True])
 def test_cluster_scores_and_latent_dump(tmp_path, shuffle):
     env = TaskInObservation(gym.make("MeltsPoint-v0", split="test"))
-    model = OracleClusterModel(shuffle)
+    model = OracleClusterModel("shuffled" if shuffle else "exact")
     model.num_timesteps = 0
     callback = MetaEvalCallback(env, eval_freq=100, log_path=str(tmp_path), latent_points=200, verbose=0)
-
-    class Logger:
-        def __init__(self):
-            self.records = {}
-
-        def record(self, key, value, exclude=None):
-            self.records[key] = value
-
-        def dump(self, step=0):
-            pass
 
     model.logger = Logger()
     model.get_env = lambda: None
@@ -260,3 +330,52 @@ def test_gymnasium_record_video_works_with_the_plots_extra(tmp_path):
     env.close()
     (video,) = [f for f in os.listdir(tmp_path) if f.endswith(".mp4")]
     assert os.path.getsize(tmp_path / video) > 1000
+
+
+def test_buffer_protocol_windows_are_the_observations_the_policy_saw():
+    """The paper's protocol packs replay-buffer windows back into observations: each one must be exactly the
+    observation the policy acted on at that step, with the true base task of that step, drawn without repeats."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    from sb3_melts import SACMelts
+    from sb3_melts.common.evaluation import buffer_latents
+
+    class Record(BaseCallback):
+        def __init__(self):
+            super().__init__()
+            self.seen: list[tuple[np.ndarray, int]] = []
+
+        def _on_step(self) -> bool:
+            self.seen.append((self.model._last_obs[0].copy(), int(self.locals["infos"][0]["base_task_id"])))
+            return True
+
+    model = SACMelts(
+        "MlpPolicy", gym.make("MeltsPoint-v0"), context_size=4, latent_dim=2, train_freq=230, learning_starts=1000, seed=0
+    )
+    record = Record()
+    model.learn(230, callback=record, log_interval=None)
+
+    class Spy:
+        replay_buffer = model.replay_buffer
+
+        def infer_task(self, observations):
+            self.observations = observations
+            return np.zeros((len(observations), 2)), observations[:, 0] > 0
+
+    spy = Spy()
+    buffer_rng, global_rng = model.replay_buffer.rng.bit_generator.state, np.random.get_state()[1].copy()
+    latents, ids, clusters = buffer_latents(spy, n_points=100, seed=3)
+    # its own generator: the buffer's and numpy's global ones (training's draws) are left where they were
+    assert model.replay_buffer.rng.bit_generator.state == buffer_rng
+    np.testing.assert_array_equal(np.random.get_state()[1], global_rng)
+    assert latents.shape == (100, 2) and ids.shape == clusters.shape == (100,)
+    recorded = np.stack([obs for obs, _ in record.seen])
+    matches = [np.flatnonzero(np.all(recorded == row, axis=1)) for row in spy.observations]
+    assert all(len(m) == 1 for m in matches)  # every packed window is one observation the policy saw
+    steps = [int(m[0]) for m in matches]
+    assert len(set(steps)) == 100  # without replacement
+    assert ids.tolist() == [record.seen[t][1] for t in steps]  # with the base task of that step
+    assert len(record.seen) == 230 and buffer_latents(spy, n_points=1000, seed=3)[0].shape == (230, 2)  # at most all
+    again = buffer_latents(spy, n_points=100, seed=3)
+    np.testing.assert_array_equal(again[1], ids)  # its own seeded draw
+    assert buffer_latents(SAC("MlpPolicy", "MeltsPoint-v0"), 100) == (None, None, None)  # no task inference

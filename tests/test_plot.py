@@ -22,27 +22,32 @@ def fake_run(root: str, algo: str, seed: int, offset: float, with_dpmm: bool) ->
         yaml.safe_dump({"algo": algo, "env": "MeltsPoint-v0", "seed": seed}, file)
     rng = np.random.default_rng(seed)
     columns = ["timesteps", "return_mean", *[f"return/{b}" for b in BASE_TASKS], "dpmm_k", "dpmm_ari", "dpmm_nmi"]
+    columns += ["dpmm_ari_buffer", "dpmm_nmi_buffer"]
     with open(os.path.join(run, "eval.csv"), "w", newline="") as file:
         writer = csv.writer(file)
         writer.writerow(columns)
         for step in (1000, 2000, 4000, 8000):
             ret = -60 + offset + 5 * np.log2(step / 1000) + rng.normal()
             k = 1 + step // 3000 if with_dpmm else np.nan
-            writer.writerow(
-                [step, ret, ret - 5, ret, ret + 5, k, 0.2 * k if with_dpmm else np.nan, 0.1 * k if with_dpmm else np.nan]
-            )
+            scores = [0.2 * k, 0.1 * k, 0.25 * k, 0.15 * k] if with_dpmm else [np.nan] * 4
+            writer.writerow([step, ret, ret - 5, ret, ret + 5, k, *scores])
     if seed > 0:  # latents of one seed per algorithm are enough for the t-SNE files
         return run
     os.makedirs(os.path.join(run, "latents"))
     ids = np.repeat(np.arange(3), 40)
     latents = rng.normal(size=(120, 4)) + 3 * np.eye(4)[ids]
     clusters = ids if with_dpmm else np.full(120, -1)
+    buffer = {}
+    if with_dpmm:  # the replay-buffer protocol too (train.py writes it for MELTS runs)
+        shuffled = np.random.default_rng(seed).permutation(clusters)
+        buffer = {"buffer_latents": latents + 0.5, "buffer_base_task_ids": ids, "buffer_clusters": shuffled}
     np.savez(
         os.path.join(run, "latents", "latents_8000.npz"),
         latents=latents,
         base_task_ids=ids,
         clusters=clusters,
         base_tasks=np.array(BASE_TASKS),
+        **buffer,
     )
     return run
 
@@ -114,6 +119,14 @@ def test_axes_of_counts_and_scores(tmp_path, monkeypatch):
     assert len(ticks) >= 2 and all(float(t).is_integer() for t in ticks), ticks
     ari, nmi = figures["dpmm_scores_MeltsPoint-v0"].axes
     assert ari.get_ylim() == (0.0, 1.0) and nmi.get_ylim() == (0.0, 1.0)
+    assert [line.get_linestyle() for line in ari.get_lines()] == ["-", "--"]  # test episodes, buffer windows
+    assert [line.get_label() for line in ari.get_lines()] == ["melts_dpmm (test episodes)", "melts_dpmm (buffer windows)"]
+    plot.plot_latent_tsne(find_runs([root]), str(tmp_path))
+    tsne = figures["latent_tsne_melts_dpmm_MeltsPoint-v0_seed0_1"].axes
+    titles = [ax.get_title() for ax in tsne]
+    assert len(tsne) == 4 and "test-episode steps" in titles[0] and "replay-buffer windows" in titles[2]
+    # shuffled clusters on the buffer row: ARI near 0 there, 1 on the test-episode row
+    assert "ARI 1.00, NMI 1.00" in titles[1] and "K used = 3" in titles[3] and "ARI 1.00" not in titles[3]
 
 
 def test_plot_bad_input(tmp_path, capsys):

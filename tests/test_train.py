@@ -121,9 +121,15 @@ def test_tiny_run_writes_expected_files(runs, algo):
     k = [r["dpmm_k"] for r in rows]
     if algo == "melts_dpmm":
         assert all(int(float(v)) >= 1 for v in k)
-        assert not np.isnan(float(rows[-1]["dpmm_ari"]))
+        # both protocols: test-episode steps and replay-buffer windows of the train tasks (all 300: fewer than 800)
+        for column in ("dpmm_ari", "dpmm_nmi", "dpmm_k_used", "dpmm_ari_buffer", "dpmm_nmi_buffer", "dpmm_k_used_buffer"):
+            assert not np.isnan(float(rows[-1][column])), column
+        data = np.load(os.path.join(run_dir, "latents", "latents_300.npz"))
+        assert data["buffer_latents"].shape == (300, 2) and set(np.unique(data["buffer_base_task_ids"])) <= {0, 1, 2}
+        assert float(rows[-1]["dpmm_k_used_buffer"]) == len(np.unique(data["buffer_clusters"]))
     else:
         assert all(v == "nan" for v in k)
+        assert all(r["dpmm_ari_buffer"] == "nan" for r in rows)
 
 
 @pytest.mark.parametrize("algo", ["sac", "sac_oracle", "melts_dpmm"])

@@ -19,7 +19,13 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_melts.common.checkpoint import save_model
-from sb3_melts.common.evaluation import MetaEvalResult, clustering_scores, dpmm_n_components, evaluate_tasks
+from sb3_melts.common.evaluation import (
+    MetaEvalResult,
+    buffer_latents,
+    clustering_scores,
+    dpmm_n_components,
+    evaluate_tasks,
+)
 
 
 class MetaEvalCallback(BaseCallback):
@@ -42,7 +48,10 @@ class MetaEvalCallback(BaseCallback):
     :param seed: base seed of the evaluation resets
     :param recovery_window: moving-average window of :func:`steps_to_recover`
     :param recovery_fraction: share of the gap that counts as recovered
-    :param latent_points: latents dumped per evaluation (0: none)
+    :param latent_points: latents per evaluation and protocol (0: none): up to this many test-episode steps, and this
+        many replay-buffer windows of the train tasks (the paper's Fig. 15 protocol: 800,
+        :func:`~sb3_melts.common.evaluation.buffer_latents`); K used, ARI and NMI of the DPMM clusters against the true
+        base tasks are logged for both (``dpmm_*`` and ``dpmm_*_buffer``)
     :param latent_skip: first steps of each episode left out of the latent dump (empty context window)
     :param eval_at_end: also evaluate once when training ends (if the last evaluation is older)
     :param save_best: keep ``best_model.zip``
@@ -112,6 +121,11 @@ class MetaEvalCallback(BaseCallback):
             "dpmm_k",
             "dpmm_ari",
             "dpmm_nmi",
+            # appended after the older columns, so that readers of older eval.csv files keep working
+            "dpmm_k_used",
+            "dpmm_ari_buffer",
+            "dpmm_nmi_buffer",
+            "dpmm_k_used_buffer",
         ]
 
     # -- persistence (checkpoint / resume) --------------------------------------------------------------
@@ -189,6 +203,11 @@ class MetaEvalCallback(BaseCallback):
             latent_points=self.latent_points,
             latent_skip=self.latent_skip,
         )
+        if self.latent_points > 0:
+            # seeded by the step, not drawn from the model's or the buffer's generators (training stays as it was)
+            result.buffer_latents, result.buffer_base_task_ids, result.buffer_clusters = buffer_latents(
+                self.model, self.latent_points, seed=self.seed + self.num_timesteps
+            )
         self.last_result = result
         self.last_eval_timesteps = self.num_timesteps
         self.n_evaluations += 1
@@ -203,7 +222,12 @@ class MetaEvalCallback(BaseCallback):
             if self.save_best and self.log_path is not None:
                 save_model(self.model, os.path.join(self.log_path, "best_model"))
         if self.verbose >= 1:
-            extra = "" if math.isnan(row["dpmm_k"]) else f", K={int(row['dpmm_k'])}, ARI={row['dpmm_ari']:.2f}"
+            extra = (
+                ""
+                if math.isnan(row["dpmm_k"])
+                else f", K={int(row['dpmm_k'])}, ARI={row['dpmm_ari']:.2f} (test episodes) / "
+                f"{row['dpmm_ari_buffer']:.2f} (buffer windows)"
+            )
             print(
                 f"Meta-eval at {self.num_timesteps} steps: zero-shot return {result.mean:.2f} "
                 f"+/- {np.std(result.returns):.2f} over {len(self.tasks)} test tasks{extra}"
@@ -228,9 +252,15 @@ class MetaEvalCallback(BaseCallback):
         row["ns_steps_to_recover_mean"] = float(np.mean(recovered)) if recovered else math.nan
         k = dpmm_n_components(self.model)
         row["dpmm_k"] = math.nan if k is None else float(k)
-        row["dpmm_ari"] = row["dpmm_nmi"] = math.nan
-        if result.latent_clusters is not None and result.latent_base_task_ids is not None:
-            row["dpmm_ari"], row["dpmm_nmi"] = clustering_scores(result.latent_base_task_ids, result.latent_clusters)
+        # the two protocols: the test episodes' latents and the paper's replay-buffer windows of the train tasks
+        for suffix, ids, clusters in (
+            ("", result.latent_base_task_ids, result.latent_clusters),
+            ("_buffer", result.buffer_base_task_ids, result.buffer_clusters),
+        ):
+            row[f"dpmm_ari{suffix}"] = row[f"dpmm_nmi{suffix}"] = row[f"dpmm_k_used{suffix}"] = math.nan
+            if clusters is not None and ids is not None:
+                row[f"dpmm_ari{suffix}"], row[f"dpmm_nmi{suffix}"] = clustering_scores(ids, clusters)
+                row[f"dpmm_k_used{suffix}"] = float(len(np.unique(clusters)))
         return row
 
     def _log(self, row: dict[str, float]) -> None:
@@ -245,6 +275,10 @@ class MetaEvalCallback(BaseCallback):
             ("dpmm_k", "eval/dpmm/n_components"),
             ("dpmm_ari", "eval/dpmm/ari"),
             ("dpmm_nmi", "eval/dpmm/nmi"),
+            ("dpmm_k_used", "eval/dpmm/k_used"),
+            ("dpmm_ari_buffer", "eval/dpmm/buffer_ari"),
+            ("dpmm_nmi_buffer", "eval/dpmm/buffer_nmi"),
+            ("dpmm_k_used_buffer", "eval/dpmm/buffer_k_used"),
         ):
             if not math.isnan(row[key]):
                 self.logger.record(tb_key, row[key])
@@ -304,18 +338,21 @@ class MetaEvalCallback(BaseCallback):
         self._write_evaluations(row)
 
     def _save_latents(self, result: MetaEvalResult) -> None:
+        """``latents_<t>.npz``: each protocol's latents, true base tasks and clusters (-1 without a DPMM)."""
         if result.latents is None or self.log_path is None:
             return
         folder = os.path.join(self.log_path, "latents")
         os.makedirs(folder, exist_ok=True)
-        clusters = result.latent_clusters if result.latent_clusters is not None else np.full(len(result.latents), -1)
-        np.savez_compressed(
-            os.path.join(folder, f"latents_{self.num_timesteps}.npz"),
-            latents=result.latents,
-            base_task_ids=result.latent_base_task_ids,
-            clusters=clusters,
-            base_tasks=np.array(self.base_tasks),
-        )
+        arrays = {"base_tasks": np.array(self.base_tasks)}
+        for prefix, latents, ids, clusters in (
+            ("", result.latents, result.latent_base_task_ids, result.latent_clusters),
+            ("buffer_", result.buffer_latents, result.buffer_base_task_ids, result.buffer_clusters),
+        ):
+            if latents is not None:
+                arrays[f"{prefix}latents"] = latents
+                arrays[f"{prefix}base_task_ids"] = ids
+                arrays[f"{prefix}clusters"] = clusters if clusters is not None else np.full(len(latents), -1)
+        np.savez_compressed(os.path.join(folder, f"latents_{self.num_timesteps}.npz"), **arrays)
 
 
 def _fmt(value: float) -> str:

@@ -205,6 +205,10 @@ class MetaEvalResult:
     latent_clusters: np.ndarray | None = None  # (N,) or None without a DPMM
     episode_returns: np.ndarray | None = None  # (n_tasks, n_episodes) every zero-shot episode's return
     episode_lengths: np.ndarray | None = None  # (n_tasks, n_episodes) and its length
+    # the paper's Fig. 15 protocol: replay-buffer windows of the train tasks (see buffer_latents); None without one
+    buffer_latents: np.ndarray | None = None  # (M, latent_dim)
+    buffer_base_task_ids: np.ndarray | None = None  # (M,)
+    buffer_clusters: np.ndarray | None = None  # (M,) or None without a DPMM
 
     @property
     def mean(self) -> float:
@@ -351,6 +355,42 @@ def evaluate_tasks(
         episode_returns=episode_returns,
         episode_lengths=episode_lengths,
     )
+
+
+def buffer_latents(
+    model: Any, n_points: int = 800, seed: int = 0
+) -> tuple[np.ndarray | None, np.ndarray | None, np.ndarray | None]:
+    """
+    The paper's protocol for its cluster plots (Fig. 15): the latent means (and DPMM clusters) of ``n_points``
+    replay-buffer windows drawn uniformly without replacement, with the true base task the buffer stored for each.
+    The buffer holds the training envs' transitions, i.e. windows of the train tasks at every stage of their episodes.
+
+    Each window is packed back into the observation the policy saw (``[s_t, window, mask]``) and goes through
+    ``model.infer_task``, as in acting. The draw uses its own generator (``seed``), never the model's or the buffer's.
+
+    :param model: a MELTS model (``infer_task`` and a ``MeltsReplayBuffer`` that stores base-task ids)
+    :param n_points: number of windows (fewer when the buffer holds fewer transitions)
+    :param seed: seed of the draw
+    :return: (latents (M, latent_dim), base-task ids (M,), clusters (M,) or None); (None, None, None) for a model
+        without task inference or a buffer without base-task ids
+    """
+    buffer = getattr(model, "replay_buffer", None)
+    layout = getattr(buffer, "layout", None)
+    if getattr(model, "infer_task", None) is None or layout is None or not buffer.store_task_ids or n_points <= 0:
+        return None, None, None
+    total = buffer.size() * buffer.n_envs
+    if total == 0:
+        return None, None, None
+    flat = np.sort(np.random.default_rng(seed).choice(total, size=min(n_points, total), replace=False))
+    batch_inds, env_inds = np.divmod(flat, buffer.n_envs)
+    samples = buffer._get_samples(batch_inds, env_inds)  # SB3's sampling method, on indices drawn here
+    n_w = layout.context_size
+    observations = np.zeros((len(flat), layout.flat_dim), dtype=np.float32)
+    observations[:, : layout.obs_dim] = samples.observations.cpu().numpy()
+    observations[:, layout.window_slice] = samples.contexts[:, :n_w].cpu().numpy().reshape(len(flat), -1)
+    observations[:, layout.mask_slice] = samples.context_masks[:, :n_w].cpu().numpy()
+    latents, clusters = _infer_task(model, observations)
+    return latents, samples.task_ids.cpu().numpy().astype(np.int64), clusters
 
 
 def dpmm_n_components(model: Any) -> int | None:
