@@ -127,6 +127,14 @@ def test_axes_of_counts_and_scores(tmp_path, monkeypatch):
     assert len(tsne) == 4 and "test-episode steps" in titles[0] and "replay-buffer windows" in titles[2]
     # shuffled clusters on the buffer row: ARI near 0 there, 1 on the test-episode row
     assert "ARI 1.00, NMI 1.00" in titles[1] and "K used = 3" in titles[3] and "ARI 1.00" not in titles[3]
+    # ARI below chance (< 0): the axis goes down to it
+    worse = os.path.join(root, "worse", "MeltsPoint-v0_1")
+    os.makedirs(worse)
+    with open(os.path.join(worse, "eval.csv"), "w") as file:
+        file.write("timesteps,return_mean,dpmm_k,dpmm_ari,dpmm_nmi\n1000,-50,4,-0.3,0.1\n2000,-40,4,-0.2,0.2\n")
+    plot.plot_learning_curves(find_runs([worse]), str(tmp_path))
+    ari, nmi = figures["dpmm_scores_MeltsPoint-v0"].axes
+    assert ari.get_ylim()[0] < -0.3 and ari.get_ylim()[1] == 1.0 and nmi.get_ylim() == (0.0, 1.0)
 
 
 def test_plot_bad_input(tmp_path, capsys):

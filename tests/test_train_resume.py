@@ -345,7 +345,35 @@ def test_cli_resume_falls_back_and_names_missing_checkpoints(tmp_path, capsys):
     assert resumed["timesteps"] == 300
     rows = _rows(os.path.join(run, "eval.csv"))
     assert [int(r["timesteps"]) for r in rows] == [100, 200, 300]  # the 200 row recomputed from the older checkpoint
+    # the final model file is replaced atomically: a leg whose final save dies half-way leaves the previous one intact
+    final = os.path.join(run, "MeltsPoint-v0.zip")
+    before = open(final, "rb").read()
+    real_save = SAC.save
+
+    def dies_writing_the_final_zip(self, path, *args, **kwargs):  # checkpoints and best_model are saved as usual
+        if "checkpoints" in str(path) or "best_model" in str(path):
+            return real_save(self, path, *args, **kwargs)
+        with open(path if str(path).endswith(".zip") else f"{path}.zip", "wb") as file:
+            file.write(before[:100])
+        raise OSError("disk full")
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(SAC, "save", dies_writing_the_final_zip)
+        with pytest.raises(OSError, match="disk full"):
+            main(["--resume", run, "-n", "400"])
+    assert open(final, "rb").read() == before and not [f for f in os.listdir(run) if "tmp" in f]
+    assert SAC.load(final, device="cpu").num_timesteps == 300
     shutil.rmtree(os.path.join(run, "checkpoints"))
     with pytest.raises(SystemExit):
         main(["--resume", run])
     assert "has no checkpoint (checkpoints/ckpt_*); was it run with --save-freq?" in capsys.readouterr().err
+
+
+def test_readme_names_the_files_that_unpickle():
+    """Loading SB3 zips and replay buffers runs pickled code (SB3's design): the README's Security section says so."""
+    with open(os.path.join(ROOT, "README.md")) as file:
+        readme = file.read()
+    assert "\n## Security\n" in readme
+    section = readme.split("\n## Security\n")[1].split("\n## ")[0]
+    for name in ("SACMelts.load", "replay_buffer.pkl", "load_replay_buffer", "--resume", "state.npz", "allow_pickle=False"):
+        assert name in section, name
