@@ -15,6 +15,7 @@ from torch import nn
 import melts_envs  # noqa: F401  (registers the ids)
 from sb3_melts import SACMelts
 from sb3_melts.task_inference import TaskInferenceModel
+from sb3_melts.task_inference.learner import TaskInferenceBatch
 from sb3_melts.task_inference.numpy_encoder import NumpyEncoderStream, NumpyTaskEncoder
 
 
@@ -236,7 +237,6 @@ def test_stream_reads_in_full_a_window_that_does_not_continue_its_stream() -> No
 def test_streaming_sees_the_policys_optimizer_steps_and_loaded_weights() -> None:
     model, obs = _policy_and_obs(n=12)
     policy = model.policy
-    ti = policy.task_inference
     windows = obs[:, policy.layout.window_slice].reshape(-1, policy.context_size, policy.layout.row_dim)
     masks = obs[:, policy.layout.mask_slice]
 
@@ -250,10 +250,19 @@ def test_streaming_sees_the_policys_optimizer_steps_and_loaded_weights() -> None
         assert policy._stream is not None
         for t in range(4):
             check(obs[t : t + 1])
-        for _ in range(2):  # the policy's own fused Adam: no parameter version changes, its step counter does
-            policy.encoder_optimizer.zero_grad()
-            ti.encode(windows, masks).mu.pow(2).sum().backward()
-            policy.encoder_optimizer.step()
+        # the learner's fused Adams change no parameter version counter; the learner's steps are seen all the same
+        o, a = policy.layout.obs_dim, policy.layout.action_dim
+        batch = TaskInferenceBatch(
+            windows,
+            masks,
+            windows[..., :o],
+            windows[..., o : o + a],
+            windows[..., o + a + 1 :],
+            windows[..., o + a],
+            masks,
+            th.full((len(windows),), -1),
+        )
+        model.task_learner.train(2, lambda: batch)
         check(obs[4:5])
         shifted = {k: v + 0.5 for k, v in policy.state_dict().items() if k.startswith("task_inference.context_encoder")}
         policy.load_state_dict(policy.state_dict() | shifted)

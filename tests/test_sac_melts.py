@@ -61,7 +61,7 @@ def test_learn_logs_task_inference_next_to_sac() -> None:
     for key in ("train/recon_state", "train/recon_reward", "train/kl", "train/z_std", "train/z_mean_abs", "train/actor_loss"):
         assert key in values and np.isfinite(values[key]), key
     assert model.policy.task_inference.hidden_dim == 16
-    assert model._n_task_inference_steps == int(model._n_updates * 0.25)
+    assert model.task_learner.n_steps == int(model._n_updates * 0.25)
     assert isinstance(model.policy, MeltsPolicy)
     assert model.observation_space.shape == (4 + 4 * (2 * 4 + 2 + 1 + 1),)
 
@@ -139,13 +139,13 @@ def test_save_load_identity(tmp_path) -> None:
     for name, tensor in model.policy.state_dict().items():
         th.testing.assert_close(tensor, loaded.policy.state_dict()[name], rtol=0, atol=0)
     for opt in ("encoder_optimizer", "decoder_optimizer"):
-        saved = getattr(model.policy, opt).state_dict()["state"]
-        restored = getattr(loaded.policy, opt).state_dict()["state"]
+        saved = getattr(model.task_learner, opt).state_dict()["state"]
+        restored = getattr(loaded.task_learner, opt).state_dict()["state"]
         assert saved.keys() == restored.keys() and len(saved) > 0
         for key in saved:
             th.testing.assert_close(saved[key]["exp_avg"], restored[key]["exp_avg"])
     assert loaded.context_size == 4 and loaded.latent_dim == 3 and loaded.prior_name == "gauss"
-    assert loaded._n_task_inference_steps == model._n_task_inference_steps
+    assert loaded.task_learner.n_steps == model.task_learner.n_steps
     np.testing.assert_array_equal(model.infer_task(observations).mean, loaded.infer_task(observations).mean)
     # training goes on
     steps = loaded.num_timesteps
@@ -289,61 +289,11 @@ def test_episode_row_subsample_trains_on_k_rows_per_window(tmp_path) -> None:
 
     model.policy.task_inference.decode = recording_decode
     model.learn(120)
-    assert decoded and model._n_task_inference_steps == len(decoded)
+    assert decoded and model.task_learner.n_steps == len(decoded)
     # every task-inference step decoded 5 rows per window of episodes longer than 5
     assert {shape[1] for shape in decoded} == {5} and model.replay_buffer.max_episode_length > 5
     model.save(tmp_path / "model.zip")
     assert SACMelts.load(tmp_path / "model.zip", device="cpu").reconstruction_rows == 5
-
-
-@pytest.mark.parametrize("prior", ["gauss", "dpmm"])
-def test_chunked_decoding_gives_the_one_pass_gradients(prior) -> None:
-    """Decoding a few windows at a time (accumulated gradients) is the same step as the documented loss in one pass."""
-    from sb3_melts.task_inference.losses import task_inference_loss
-
-    model = tiny(reconstruction="episode", prior=prior, prior_fit_start=0, prior_fit_interval=40)
-    model.learn(200)  # episodes of 50 steps in the buffer, and a fitted DPMM
-    ti = model.policy.task_inference
-    th.manual_seed(1)
-    data = model.replay_buffer.sample_task_inference(32, reconstruction="episode")
-    assert data.target_masks.shape[1] == 50
-
-    def gradients(chunk_rows: int | None, reference: bool = False) -> tuple[list[th.Tensor], th.Tensor]:
-        model.policy.encoder_optimizer.zero_grad()
-        model.policy.decoder_optimizer.zero_grad()
-        posterior = ti.encode(data.contexts, data.context_masks)
-        z = posterior.mu + 0.1 * th.exp(0.5 * posterior.log_var)  # differentiable in both heads, no draw
-        kl = model.prior.kl(posterior.mu, posterior.log_var, z=z.detach())
-        if reference:
-            next_obs_pred, reward_pred = ti.decode(data.observations, data.actions, z)
-            loss = task_inference_loss(
-                next_obs_pred,
-                data.next_observations,
-                reward_pred,
-                data.rewards,
-                data.target_masks,
-                kl,
-                model.state_loss_weight,
-                model.reward_loss_weight,
-                model.kl_weight,
-            ).loss
-            loss.backward()
-        else:
-            model.decode_chunk_rows = chunk_rows
-            loss = model._task_inference_backward(data, z, kl).loss
-        return [p.grad.clone() for p in ti.parameters()], loss.detach()
-
-    expected, expected_loss = gradients(None, reference=True)
-    calls = []
-    decode = ti.decode
-    ti.decode = lambda *args: calls.append(args[0].shape[0]) or decode(*args)
-    for chunk_rows in (None, 120, 1):  # one pass; chunks of 2 windows; one window per chunk
-        calls.clear()
-        got, loss = gradients(chunk_rows)
-        assert calls == {None: [32], 120: [2] * 16, 1: [1] * 32}[chunk_rows]
-        th.testing.assert_close(loss, expected_loss, rtol=1e-5, atol=1e-6)
-        for g, e in zip(got, expected, strict=True):
-            th.testing.assert_close(g, e, rtol=1e-4, atol=1e-6)
 
 
 def test_bad_vec_envs() -> None:

@@ -12,6 +12,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_melts.common.recency import Recency, RecencyWeights
 from sb3_melts.common.wrappers import ContextLayout
+from sb3_melts.task_inference.learner import TaskInferenceBatch
 
 Reconstruction = Literal["episode", "window"]
 RECONSTRUCTIONS: tuple[str, ...] = get_args(Reconstruction)
@@ -38,21 +39,6 @@ class MeltsReplayBufferSamples(NamedTuple):
     context_masks: th.Tensor  # (B, n_w + n_steps)
     task_ids: th.Tensor  # (B,) true base-task id, -1 if unknown (diagnostics only)
     next_rows: th.Tensor  # (B,) int64: index in `contexts` of the transition q whose s' is next_observations
-
-
-class TaskInferenceSamples(NamedTuple):
-    """
-    A task-inference batch: the window of each sampled point and the transitions its latent must reconstruct.
-    """
-
-    contexts: th.Tensor  # (B, n_w, row_dim)
-    context_masks: th.Tensor  # (B, n_w)
-    observations: th.Tensor  # (B, L, obs_dim) decoder inputs s
-    actions: th.Tensor  # (B, L, action_dim) decoder inputs a
-    next_observations: th.Tensor  # (B, L, obs_dim) targets s'
-    rewards: th.Tensor  # (B, L) targets r
-    target_masks: th.Tensor  # (B, L) which target rows are real
-    task_ids: th.Tensor  # (B,) true base-task id, -1 if unknown (diagnostics only)
 
 
 class MeltsReplayBuffer(ReplayBuffer):
@@ -384,7 +370,7 @@ class MeltsReplayBuffer(ReplayBuffer):
         max_episode_steps: int | None = None,
         env: VecNormalize | None = None,
         n_rows: int | None = None,
-    ) -> TaskInferenceSamples:
+    ) -> TaskInferenceBatch:
         """
         A task-inference batch: recency-weighted points, their windows and the transitions to reconstruct.
 
@@ -415,7 +401,7 @@ class MeltsReplayBuffer(ReplayBuffer):
         # fresh arrays: share their memory with the tensors (on CPU) instead of copying them again
         rows17_t = self.to_torch(rows17, copy=False)
         targets_t = rows17_t if reconstruction == "window" else self.to_torch(targets, copy=False)
-        return TaskInferenceSamples(
+        return TaskInferenceBatch(
             contexts=rows17_t[:, :-1],
             context_masks=self.to_torch(valid17[:, :-1].astype(np.float32), copy=False),
             observations=targets_t[..., :o],

@@ -45,7 +45,6 @@ class MeltsPolicy(SACPolicy):
     :param encoder_hidden_dim: GRU width (``None``: 5 * row_dim, the reference's 235 on Half-Cheetah)
     :param state_decoder_arch: hidden sizes of the s' decoder (``None``: the reference's rule, [170, 170] there)
     :param reward_decoder_arch: hidden sizes of the r decoder (``None``: [170, 170, 85] there)
-    :param task_inference_lr: Adam learning rate of the encoder and of the decoders (3e-4 in the reference)
     :param sac_context: z given to the actor when acting stochastically and in SAC updates: ``"sample"`` (a
         reparameterised sample, the reference) or ``"mean"``. Deterministic actions always use the mean, so that
         they are reproducible (the reference samples z even then).
@@ -71,7 +70,6 @@ class MeltsPolicy(SACPolicy):
         encoder_hidden_dim: int | None = None,
         state_decoder_arch: Sequence[int] | None = None,
         reward_decoder_arch: Sequence[int] | None = None,
-        task_inference_lr: float = 3e-4,
         sac_context: Literal["sample", "mean"] = "sample",
         next_context: Literal["shifted", "exact", "same"] = "shifted",
         **kwargs: Any,
@@ -84,8 +82,6 @@ class MeltsPolicy(SACPolicy):
             raise ValueError(f"next_context must be one of {NEXT_CONTEXTS}, got {next_context!r}")
         if isinstance(latent_dim, bool) or not isinstance(latent_dim, (int, np.integer)) or latent_dim < 1:
             raise ValueError(f"latent_dim must be an integer >= 1, got {latent_dim!r}")
-        if task_inference_lr <= 0:
-            raise ValueError(f"task_inference_lr must be positive, got {task_inference_lr}")
         self.layout = ContextLayout.from_flat_dim(
             int(observation_space.shape[0]), int(action_space.shape[0]), int(context_size)
         )
@@ -94,7 +90,6 @@ class MeltsPolicy(SACPolicy):
         self.encoder_hidden_dim = encoder_hidden_dim
         self.state_decoder_arch = None if state_decoder_arch is None else list(state_decoder_arch)
         self.reward_decoder_arch = None if reward_decoder_arch is None else list(reward_decoder_arch)
-        self.task_inference_lr = float(task_inference_lr)
         self.sac_context = sac_context
         self.next_context = next_context
         o = self.layout.obs_dim
@@ -116,10 +111,6 @@ class MeltsPolicy(SACPolicy):
             state_decoder_arch=self.state_decoder_arch,
             reward_decoder_arch=self.reward_decoder_arch,
         )
-        # two Adams as in the reference (one over GRU + posterior heads, one over the decoders). The fused kernel
-        # updates all of an optimizer's small tensors in one call: about 3x faster steps on CPU, same update rule
-        self.encoder_optimizer = th.optim.Adam(self.task_inference.encoder_parameters(), lr=self.task_inference_lr, fused=True)
-        self.decoder_optimizer = th.optim.Adam(self.task_inference.decoder_parameters(), lr=self.task_inference_lr, fused=True)
         self._numpy_encoder: NumpyTaskEncoder | None = None  # made at the first numpy-path acting call
         self._stream: NumpyEncoderStream | None = None  # the one in use, inside streaming()
         self._streams: dict[int, NumpyEncoderStream] = {}  # by n_envs, kept between blocks (rollouts)
@@ -134,7 +125,6 @@ class MeltsPolicy(SACPolicy):
             encoder_hidden_dim=self.encoder_hidden_dim,
             state_decoder_arch=self.state_decoder_arch,
             reward_decoder_arch=self.reward_decoder_arch,
-            task_inference_lr=self.task_inference_lr,
             sac_context=self.sac_context,
             next_context=self.next_context,
         )
@@ -248,16 +238,10 @@ class MeltsPolicy(SACPolicy):
 
     def _encoder_weights_key(self) -> Hashable:
         # changes with every write to the encoder's weights that torch counts (load_state_dict, set_parameters,
-        # optimizers without a fused kernel, new storage) and with every step of the encoder's own optimizer (its
-        # fused kernel leaves the parameters' version counters alone, but not its step counters)
+        # optimizers without a fused kernel, new storage) and with every step of a TaskInferenceLearner (its fused
+        # kernels leave the parameters' version counters alone; it bumps the model's weights_version)
         params = self._mirror()._params
-        state = self.encoder_optimizer.state.get(params[1])
-        step = state.get("step") if state else None
-        return (
-            tuple(p.data_ptr() for p in params),
-            tuple(p._version for p in params),
-            None if step is None else (id(step), step._version),
-        )
+        return (tuple(p.data_ptr() for p in params), tuple(p._version for p in params), self.task_inference.weights_version)
 
     @contextmanager
     def streaming(self, n_envs: int) -> Iterator[None]:
@@ -273,10 +257,10 @@ class MeltsPolicy(SACPolicy):
         kept from one block to the next, so a rollout of one step (``train_freq=1``) still reuses them when the
         gradient steps in between left the encoder alone.
 
-        The states are rebuilt whenever the encoder's weights change through torch's counted writes or the
-        policy's encoder optimizer. Writes torch does not count (``p.data.copy_()``, another optimizer's fused
-        kernel) are not seen: do not make them inside the block. Only the thread that entered the block acts through
-        the stream; other threads acting meanwhile read whole windows.
+        The states are rebuilt whenever the encoder's weights change through torch's counted writes or the steps of a
+        :class:`~sb3_melts.task_inference.learner.TaskInferenceLearner`. Writes torch does not count
+        (``p.data.copy_()``, another optimizer's fused kernel) are not seen: do not make them inside the block. Only
+        the thread that entered the block acts through the stream; other threads acting meanwhile read whole windows.
 
         :param n_envs: number of envs acted on together (a VecEnv's ``num_envs``)
         """

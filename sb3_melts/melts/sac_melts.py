@@ -8,7 +8,7 @@ import pathlib
 import time
 import warnings
 import zipfile
-from collections import defaultdict, deque
+from collections import defaultdict
 from typing import Any, ClassVar, Literal, NamedTuple, TypeVar
 
 import gymnasium as gym
@@ -28,13 +28,13 @@ from sb3_melts.common.buffers import (
     RECONSTRUCTIONS,
     MeltsReplayBuffer,
     MeltsReplayBufferSamples,
-    TaskInferenceSamples,
 )
 from sb3_melts.common.latent_buffer import LatentReplayView
 from sb3_melts.common.recency import RECENCY_MODES
 from sb3_melts.common.wrappers import ContextLayout, ContextObservation, add_vec_context, vec_env_has_context
 from sb3_melts.melts.policies import NEXT_CONTEXTS, SAC_CONTEXTS, MeltsPolicy
-from sb3_melts.task_inference.losses import TaskInferenceLoss, reconstruction_errors
+from sb3_melts.task_inference.learner import TaskInferenceBatch, TaskInferenceLearner
+from sb3_melts.task_inference.losses import LossWeights
 from sb3_melts.task_inference.priors import KL_ASSIGNMENTS, PRIOR_NAMES, GaussianPrior, make_prior
 
 SelfSACMelts = TypeVar("SelfSACMelts", bound="SACMelts")
@@ -62,6 +62,16 @@ def _choice(name: str, value: Any, choices: tuple[str, ...]) -> str:
     if value not in choices:
         raise ValueError(f"{name} must be one of {choices}, got {value!r}")
     return value
+
+
+def _set_once(name: str, kwargs: dict[str, Any] | None, values: dict[str, Any]) -> dict[str, Any]:
+    """``kwargs`` with ``values`` added; a key the caller set there to another value is refused."""
+    out = dict(kwargs or {})
+    for key, value in values.items():
+        if key in out and out[key] != value:
+            raise ValueError(f"Pass {key} to SACMelts directly, not in {name}")
+        out[key] = value
+    return out
 
 
 def add_context(env: GymEnv | str | None, context_size: int) -> GymEnv | None:
@@ -278,32 +288,27 @@ class SACMelts(SAC):
         elif not (isinstance(replay_buffer_class, type) and issubclass(replay_buffer_class, MeltsReplayBuffer)):
             raise ValueError(f"replay_buffer_class must be MeltsReplayBuffer or a subclass, got {replay_buffer_class}")
 
-        policy_kwargs = dict(policy_kwargs or {})
         melts_policy_kwargs = dict(
             context_size=self.context_size,
             latent_dim=self.latent_dim,
             encoder_hidden_dim=encoder_hidden_dim,
-            task_inference_lr=task_inference_lr,
             sac_context=sac_context,
             next_context=next_context,
         )
-        for key, value in melts_policy_kwargs.items():
-            if key in policy_kwargs and policy_kwargs[key] != value:
-                raise ValueError(f"Pass {key} to SACMelts directly, not in policy_kwargs")
-            policy_kwargs[key] = value
+        policy_kwargs = _set_once("policy_kwargs", policy_kwargs, melts_policy_kwargs)
         policy_kwargs.setdefault("net_arch", [300, 300, 300])
 
-        replay_buffer_kwargs = dict(replay_buffer_kwargs or {})
-        for key, value in dict(n_steps=n_steps, gamma=gamma).items():
-            if key in replay_buffer_kwargs and replay_buffer_kwargs[key] != value:
-                raise ValueError(f"Pass {key} to SACMelts directly, not in replay_buffer_kwargs")
-        replay_buffer_kwargs.update(context_size=self.context_size, recency=self.recency, n_steps=n_steps, gamma=gamma)
+        replay_buffer_kwargs = _set_once(
+            "replay_buffer_kwargs",
+            replay_buffer_kwargs,
+            dict(context_size=self.context_size, recency=self.recency, n_steps=n_steps, gamma=gamma),
+        )
 
+        if not task_inference_lr > 0:
+            raise ValueError(f"task_inference_lr must be positive, got {task_inference_lr}")
+        self.task_inference_lr = float(task_inference_lr)
         # persistent non-torch state lives here, not in _setup_model (load() re-runs _setup_model after restoring it)
         self._prior_state: dict[str, Any] | None = None
-        self._task_inference_credit = 0.0
-        self._last_prior_fit: int | None = None
-        self._n_task_inference_steps = 0
 
         if _init_setup_model:  # load() passes an env it has already wrapped, and restores context_size afterwards
             env = add_context(env, self.context_size)
@@ -369,7 +374,17 @@ class SACMelts(SAC):
         )
         if self._prior_state is not None:
             self.prior.load_state_dict(self._prior_state)
-        self._latent_pool: deque[th.Tensor] = deque()
+        self.task_learner = TaskInferenceLearner(
+            self.task_inference,
+            self.prior,
+            lr=self.task_inference_lr,
+            weights=LossWeights(self.state_loss_weight, self.reward_loss_weight, self.kl_weight),
+            decode_chunk_rows=self.decode_chunk_rows,
+            ratio=self.task_inference_ratio,
+            fit_start=self.prior_fit_start,
+            fit_interval=self.prior_fit_interval,
+            fit_n_latents=self.prior_fit_n_latents,
+        )
         self.timings: defaultdict[str, float] = defaultdict(float)
 
     def _check_vec_normalize(self) -> None:
@@ -460,15 +475,34 @@ class SACMelts(SAC):
     # ------------------------------------------------------------------ training
     def train(self, gradient_steps: int, batch_size: int = 256) -> None:
         self.policy.set_training_mode(True)
-        self._task_inference_credit += gradient_steps * self.task_inference_ratio
-        n_task_inference = int(self._task_inference_credit)
-        self._task_inference_credit -= n_task_inference
+        learner = self.task_learner
+        n_task_inference = learner.steps_due(gradient_steps)
         if n_task_inference > 0:
             start = time.perf_counter()
-            self.train_task_inference(n_task_inference)
+            stats = learner.train(n_task_inference, self._task_inference_batch)
             self.timings["task_inference"] += time.perf_counter() - start
-        self._maybe_fit_prior()
+            for key, value in stats.items():
+                self.logger.record(f"train/{key}", value)
+            self.logger.record("train/task_inference_steps", learner.n_steps, exclude="tensorboard")
+        if learner.fit_due(self.num_timesteps):
+            start = time.perf_counter()
+            fit = learner.fit_prior(self.num_timesteps)
+            self.timings["prior_fit"] += time.perf_counter() - start
+            self.logger.record("train/n_clusters", fit.n_components)
+            self.logger.record("train/cluster_weight_max", float(fit.weights[0]))
+            self.logger.record("train/cluster_weight_min", float(fit.weights[-1]))
+            self.logger.record(
+                "train/cluster_weights", np.array2string(fit.weights, precision=3), exclude=("tensorboard", "csv")
+            )
         self.train_backbone(gradient_steps, batch_size)
+
+    def _task_inference_batch(self) -> TaskInferenceBatch:
+        return self.replay_buffer.sample_task_inference(
+            self.task_inference_batch_size,
+            reconstruction=self.reconstruction,
+            max_episode_steps=self.max_reconstruction_steps,
+            n_rows=self.reconstruction_rows,
+        )
 
     def train_backbone(self, gradient_steps: int, batch_size: int) -> None:
         """
@@ -492,107 +526,6 @@ class SACMelts(SAC):
 
     def _sac_latents(self, data: MeltsReplayBufferSamples) -> tuple[th.Tensor, th.Tensor]:
         return self.policy.sac_latents(data.contexts, data.context_masks, data.next_rows)
-
-    def train_task_inference(self, n_steps: int) -> None:
-        """
-        Task-inference steps: encode recency-weighted windows, decode their targets from z, step both Adams.
-
-        :param n_steps: number of gradient steps
-        """
-        model = self.task_inference
-        stats: defaultdict[str, list[th.Tensor]] = defaultdict(list)
-        for _ in range(n_steps):
-            data = self.replay_buffer.sample_task_inference(
-                self.task_inference_batch_size,
-                reconstruction=self.reconstruction,
-                max_episode_steps=self.max_reconstruction_steps,
-                n_rows=self.reconstruction_rows,
-            )
-            posterior = model.encode(data.contexts, data.context_masks)
-            z = model.sample(posterior)
-            kl = self.prior.kl(posterior.mu, posterior.log_var, z=z.detach())
-            self.policy.encoder_optimizer.zero_grad()
-            self.policy.decoder_optimizer.zero_grad()
-            terms = self._task_inference_backward(data, z, kl)
-            self.policy.encoder_optimizer.step()
-            self.policy.decoder_optimizer.step()
-
-            # kept as tensors and read once after the loop: an .item() per statistic would stall a GPU every step
-            with th.no_grad():
-                stats["task_inference_loss"].append(terms.loss.detach())
-                stats["recon_state"].append(terms.recon_state.detach())
-                stats["recon_reward"].append(terms.recon_reward.detach())
-                stats["kl"].append(terms.kl.detach())
-                stats["z_mean_abs"].append(posterior.mu.abs().mean())
-                stats["z_std"].append(th.exp(0.5 * posterior.log_var).mean())
-            self._remember_latents(z.detach())
-        self._n_task_inference_steps += n_steps
-        if stats:
-            means = th.stack([th.stack(values).float().mean() for values in stats.values()]).cpu().numpy()
-            for key, value in zip(stats, means, strict=True):
-                self.logger.record(f"train/{key}", float(value))
-        self.logger.record("train/task_inference_steps", self._n_task_inference_steps, exclude="tensorboard")
-
-    def _task_inference_backward(self, data: TaskInferenceSamples, z: th.Tensor, kl: th.Tensor) -> TaskInferenceLoss:
-        """
-        Gradients of the task-inference loss, decoding ``decode_chunk_rows`` target rows at a time.
-
-        The loss is a mean over windows of per-window terms, so it splits over chunks of whole windows: each chunk is
-        decoded and back-propagated into the decoders and into a detached copy of z, then the encoder gets z's
-        accumulated gradient and the KL's in one backward pass. The same gradients as one pass, up to float
-        summation order (tested).
-
-        :param data: a task-inference batch of the replay buffer
-        :param z: (B, latent_dim) latents, differentiable in the encoder
-        :param kl: (B,) KL to the prior
-        :return: the loss and its terms (detached)
-        """
-        model = self.task_inference
-        batch, length = data.target_masks.shape
-        per_chunk = batch if self.decode_chunk_rows is None else max(1, self.decode_chunk_rows // max(length, 1))
-        detached = z.detach().requires_grad_(True)
-        state_sum = th.zeros((), device=z.device)
-        reward_sum = th.zeros((), device=z.device)
-        for start in range(0, batch, per_chunk):
-            rows = slice(start, start + per_chunk)
-            next_obs_pred, reward_pred = model.decode(data.observations[rows], data.actions[rows], detached[rows])
-            state_errors, reward_errors = reconstruction_errors(
-                next_obs_pred, data.next_observations[rows], reward_pred, data.rewards[rows], data.target_masks[rows]
-            )
-            state_part, reward_part = state_errors.sum(), reward_errors.sum()
-            ((self.state_loss_weight * state_part + self.reward_loss_weight * reward_part) / batch).backward()
-            state_sum += state_part.detach()
-            reward_sum += reward_part.detach()
-        kl_mean = kl.mean()
-        th.autograd.backward([self.kl_weight * kl_mean, z], [None, detached.grad])
-        recon_state, recon_reward, kl_value = state_sum / batch, reward_sum / batch, kl_mean.detach()
-        loss = self.state_loss_weight * recon_state + self.reward_loss_weight * recon_reward + self.kl_weight * kl_value
-        return TaskInferenceLoss(loss, recon_state, recon_reward, kl_value)
-
-    def _remember_latents(self, z: th.Tensor) -> None:
-        if self.prior_name != "dpmm":
-            return
-        # stays on the device until a fit needs it (a copy to the host per step would stall a GPU)
-        self._latent_pool.append(z)
-        # keep the newest prior_fit_n_latents samples
-        while sum(len(x) for x in self._latent_pool) - len(self._latent_pool[0]) >= self.prior_fit_n_latents:
-            self._latent_pool.popleft()
-
-    def _maybe_fit_prior(self) -> None:
-        if self.prior_name != "dpmm" or not self._latent_pool or self.num_timesteps < self.prior_fit_start:
-            return
-        if self._last_prior_fit is not None and self.num_timesteps - self._last_prior_fit < self.prior_fit_interval:
-            return
-        latents = th.cat(list(self._latent_pool))[-self.prior_fit_n_latents :].cpu().numpy().astype(np.float64)
-        start = time.perf_counter()
-        self.prior.fit(latents)
-        self.timings["prior_fit"] += time.perf_counter() - start
-        self._last_prior_fit = self.num_timesteps
-        weights = np.sort(np.asarray(self.prior.weights, dtype=np.float64))[::-1]  # type: ignore[attr-defined]
-        self.logger.record("train/n_clusters", self.prior.n_components)
-        self.logger.record("train/cluster_weight_max", float(weights[0]))
-        self.logger.record("train/cluster_weight_min", float(weights[-1]))
-        self.logger.record("train/cluster_weights", np.array2string(weights, precision=3), exclude=("tensorboard", "csv"))
 
     # ------------------------------------------------------------------ inference
     def infer_task(self, observation: np.ndarray) -> InferredTask:
@@ -624,11 +557,12 @@ class SACMelts(SAC):
         super().save(path, exclude=exclude, include=include)
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "task_inference", "prior", "_latent_pool", "timings"]
+        return [*super()._excluded_save_params(), "task_inference", "task_learner", "prior", "timings"]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, variables = super()._get_torch_save_params()
-        return [*state_dicts, "policy.encoder_optimizer", "policy.decoder_optimizer"], variables
+        # the learner's state: its two optimizers, the latent pool of the next prior fit and its counters
+        return [*state_dicts, "task_learner"], variables
 
 
 def _saved_context_size(path: str | pathlib.Path | io.BufferedIOBase) -> int:

@@ -7,6 +7,32 @@ from typing import NamedTuple
 import torch as th
 
 
+class LossWeights(NamedTuple):
+    """
+    Weights of the task-inference loss terms (the reference: 1/3, 1/3 and beta = 5e-4).
+
+    :param state: weight of the next-state MSE (averaged over the state dims)
+    :param reward: weight of the reward MSE
+    :param kl: beta, the weight of the KL to the prior
+    """
+
+    state: float = 1.0 / 3.0
+    reward: float = 1.0 / 3.0
+    kl: float = 5e-4
+
+    def combine(self, recon_state: th.Tensor, recon_reward: th.Tensor, kl: th.Tensor | None = None) -> th.Tensor:
+        """
+        The loss formula, ``w_s * recon_state + w_r * recon_reward + beta * kl`` (the KL term left out when ``None``).
+
+        :param recon_state: state reconstruction error (a mean, or a sum over windows)
+        :param recon_reward: reward reconstruction error, the same way
+        :param kl: KL term, the same way
+        :return: the weighted sum
+        """
+        total = self.state * recon_state + self.reward * recon_reward
+        return total if kl is None else total + self.kl * kl
+
+
 class TaskInferenceLoss(NamedTuple):
     """The total loss and its (batch-mean) terms."""
 
@@ -77,5 +103,5 @@ def task_inference_loss(
     state_errors, reward_errors = reconstruction_errors(next_obs_pred, next_obs, reward_pred, rewards, target_masks)
     recon_state, recon_reward = state_errors.mean(), reward_errors.mean()
     kl_mean = kl.mean()
-    loss = state_weight * recon_state + reward_weight * recon_reward + kl_weight * kl_mean
+    loss = LossWeights(state_weight, reward_weight, kl_weight).combine(recon_state, recon_reward, kl_mean)
     return TaskInferenceLoss(loss, recon_state, recon_reward, kl_mean)

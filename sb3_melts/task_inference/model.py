@@ -59,6 +59,9 @@ class TaskInferenceModel(nn.Module):
         self.reward_decoder = TransitionDecoder(
             obs_dim, action_dim, latent_dim, 1, reward_decoder_arch if reward_decoder_arch is not None else default_reward
         )
+        #: bumped by every optimizer step that a learner makes: fused optimizer kernels leave the parameters' version
+        #: counters alone, and the acting stream must see every change of the encoder's weights
+        self.weights_version = 0
 
     def encoder_parameters(self) -> list[nn.Parameter]:
         """Parameters of the GRU and the posterior heads."""
