@@ -333,6 +333,10 @@ def test_dpmm_prior_fits_saves_and_loads(tmp_path) -> None:
     model.save(tmp_path / "dpmm")
     loaded = SACMelts.load(tmp_path / "dpmm", device="cpu")
     assert loaded.prior.fitted and loaded.prior.kl_assignment == "hard"
+    # the latents the next refit is made on survive the round trip (a resumed run refits on the same pool)
+    assert len(model.task_learner.latent_pool) == 200
+    th.testing.assert_close(loaded.task_learner.latent_pool, model.task_learner.latent_pool, rtol=0, atol=0)
+    assert loaded.task_learner.last_fit == model.task_learner.last_fit
     assert loaded.prior.n_components == model.prior.n_components
     batch = np.stack([env.step(env.action_space.sample())[0] for _ in range(20)])
     np.testing.assert_array_equal(model.infer_task(batch).cluster, loaded.infer_task(batch).cluster)
