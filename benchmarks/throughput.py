@@ -91,6 +91,79 @@ def gru_pass_time(model: SACMelts, batch: int, repeats: int = 5) -> float:
     return statistics.median(times)
 
 
+def per_call_extractor_time(model: SACMelts, batch: int, repeats: int = 5) -> float:
+    """
+    Median no-grad time of the five separate encoder passes over ``batch`` windows that a features extractor
+    inferring z at every call would make per gradient step (actor on s, critic on s, actor on s', target critic on
+    s', critic on the actor's actions): the alternative to one pass per batch (docs/sacmelts.md, "Architecture").
+    """
+    ti = model.policy.task_inference
+    x = th.randn(batch, model.context_size, ti.row_dim)
+    mask = th.ones(batch, model.context_size)
+    times = []
+    with th.no_grad():
+        ti.encode(x, mask)
+        for _ in range(repeats):
+            start = time.perf_counter()
+            for _ in range(5):
+                ti.encode(x, mask)
+            times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def backbone_ratios(preset: dict[str, Any], common: dict[str, Any], env_steps: int, rounds: int) -> dict[str, dict]:
+    """
+    TQCMelts and CrossQMelts against plain TQC and CrossQ (same nets, batch, schedule): collection per env step and one
+    gradient step (the MELTS one includes z and z' of the batch), best of ``rounds`` alternated rounds.
+    """
+    from sb3_contrib import TQC, CrossQ
+
+    from sb3_melts import CrossQMelts, TQCMelts
+
+    out = {}
+    for name, melts_cls, plain_cls in (("TQC", TQCMelts, TQC), ("CrossQ", CrossQMelts, CrossQ)):
+        kwargs = {k: v for k, v in preset.items() if not (k == "tau" and plain_cls is CrossQ)}
+        kwargs = {**kwargs, **common, "ent_coef": "auto", "train_freq": (env_steps, "step"), "gradient_steps": 0}
+        melts = melts_cls("MlpPolicy", ENV_ID, **kwargs)
+        plain_kwargs = {
+            k: v
+            for k, v in kwargs.items()
+            if k
+            in ("learning_rate", "buffer_size", "learning_starts", "batch_size", "tau", "gamma", "ent_coef", "policy_kwargs")
+        }
+        plain = plain_cls(
+            "MlpPolicy",
+            ENV_ID,
+            **plain_kwargs,
+            seed=common["seed"],
+            device="cpu",
+            train_freq=(env_steps, "step"),
+            gradient_steps=0,
+        )
+        coll_melts, coll_plain, step_melts, step_plain = [], [], [], []
+        for _ in range(rounds):
+            coll_melts.append(collection_time(melts, env_steps))
+            coll_plain.append(collection_time(plain, env_steps))
+        batch = kwargs["batch_size"]
+        for _ in range(3):
+            start = time.perf_counter()
+            melts.train_backbone(16, batch)
+            step_melts.append((time.perf_counter() - start) / 16)
+            start = time.perf_counter()
+            plain.train(gradient_steps=16, batch_size=batch)
+            step_plain.append((time.perf_counter() - start) / 16)
+        out[name] = dict(
+            coll_melts=min(coll_melts), coll_plain=min(coll_plain), step_melts=min(step_melts), step_plain=min(step_plain)
+        )
+        r = out[name]
+        print(
+            f"== {name}Melts vs {name} (CPU_SIZED): collection {1e3 * r['coll_melts']:.3f} vs {1e3 * r['coll_plain']:.3f} ms "
+            f"({r['coll_melts'] / r['coll_plain']:.2f}x), gradient step {1e3 * r['step_melts']:.1f} vs "
+            f"{1e3 * r['step_plain']:.1f} ms ({r['step_melts'] / r['step_plain']:.2f}x)"
+        )
+    return out
+
+
 def acting_latent_time(model: SACMelts, steps: int = 2000) -> tuple[float, float, float]:
     """
     Seconds to infer z for one observation when acting, on the windows of a random-action rollout: the incremental
@@ -101,18 +174,18 @@ def acting_latent_time(model: SACMelts, steps: int = 2000) -> tuple[float, float
     for _ in range(steps - 1):
         obs.append(env.step(np.array([env.action_space.sample()]))[0])
     tensors = [th.as_tensor(o, dtype=th.float32) for o in obs]
-    policy = model.policy
-    out, default = [], policy.numpy_acting_max_batch
+    latents = model.policy.latents
+    out, default = [], latents.numpy_acting_max_batch
     with th.no_grad():
         for mode in ("stream", "numpy", "torch"):
-            policy.numpy_acting_max_batch = 0 if mode == "torch" else default
-            with policy.streaming(1) if mode == "stream" else contextlib.nullcontext():
-                policy.acting_input(tensors[0])
+            latents.numpy_acting_max_batch = 0 if mode == "torch" else default
+            with latents.streaming(1) if mode == "stream" else contextlib.nullcontext():
+                latents.acting_input(tensors[0])
                 start = time.perf_counter()
                 for o in tensors:
-                    policy.acting_input(o)
+                    latents.acting_input(o)
                 out.append((time.perf_counter() - start) / len(tensors))
-    policy.numpy_acting_max_batch = default
+    latents.numpy_acting_max_batch = default
     return out[0], out[1], out[2]
 
 
@@ -167,6 +240,7 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=5, help="alternated collection rounds; the best of each is kept")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-write", action="store_true")
+    parser.add_argument("--no-backbones", action="store_true", help="skip TQCMelts / CrossQMelts against TQC / CrossQ")
     args = parser.parse_args()
     th.set_num_threads(args.threads)
 
@@ -176,7 +250,7 @@ def main() -> None:
     rows, report = [], {}
     for name, preset in (("REFERENCE", REFERENCE), ("CPU_SIZED", CPU_SIZED)):
         kwargs = {**preset, **common, "train_freq": (env_steps, "step"), "gradient_steps": sac_steps}
-        kwargs["task_inference_ratio"] = preset["task_inference_ratio"]
+        ti_kwargs = kwargs["task_inference_kwargs"]
         melts = SACMelts("MlpPolicy", ENV_ID, **kwargs)
         sac = SAC(
             "MlpPolicy",
@@ -197,9 +271,9 @@ def main() -> None:
         coll_melts, coll_sac = min(coll_melts), min(coll_sac)
         t_melts = epoch(melts, env_steps)
         t_sac = epoch(sac, env_steps)
-        n_ti = int(sac_steps * kwargs["task_inference_ratio"])
+        n_ti = int(sac_steps * ti_kwargs["ratio"])
         # SAC steps alone, alternated with SB3's and with the reference GRU pass, best of 3 rounds
-        steps_melts, steps_sb3, grus, contexts = [], [], [], []
+        steps_melts, steps_sb3, grus, contexts, five = [], [], [], [], []
         for _ in range(3):
             melts.timings.clear()
             start = time.perf_counter()
@@ -210,10 +284,11 @@ def main() -> None:
             sac.train(gradient_steps=32, batch_size=kwargs["batch_size"])
             steps_sb3.append((time.perf_counter() - start) / 32)
             grus.append(gru_pass_time(melts, kwargs["batch_size"], repeats=3))
+            five.append(per_call_extractor_time(melts, kwargs["batch_size"], repeats=3))
         gru = min(grus)
         ti = melts.policy.task_inference
-        length = melts.replay_buffer.max_episode_length if kwargs["reconstruction"] == "episode" else melts.context_size + 1
-        flops = task_inference_flops(ti, kwargs["task_inference_batch_size"], melts.context_size, length)
+        length = melts.replay_buffer.max_episode_length if ti_kwargs["reconstruction"] == "episode" else melts.context_size + 1
+        flops = task_inference_flops(ti, ti_kwargs["batch_size"], melts.context_size, length)
         ti_step = t_melts.get("task_inference", 0.0) / max(n_ti, 1)
         sac_step_melts = min(steps_melts)
         sac_step_sb3 = min(steps_sb3)
@@ -229,10 +304,11 @@ def main() -> None:
             sac_step_melts=sac_step_melts,
             sac_step_sb3=sac_step_sb3,
             context=min(contexts),
+            five_passes=min(five),
             coll4=multi_env_collection(kwargs, common, args.collection_steps // 4, rounds=args.rounds),
             acting=acting_latent_time(melts),
             hidden=ti.hidden_dim,
-            ti_batch=kwargs["task_inference_batch_size"],
+            ti_batch=ti_kwargs["batch_size"],
             length=length,
         )
         r = report[name]
@@ -247,6 +323,12 @@ def main() -> None:
             f"  SAC step: SACMelts {1e3 * sac_step_melts:.1f} ms (of which z, z' {1e3 * r['context']:.1f} ms), "
             f"SB3 {1e3 * sac_step_sb3:.1f} ms, GRU pass over 2x{kwargs['batch_size']} windows {1e3 * gru:.1f} ms; "
             f"target <= {1e3 * budget:.1f} ms: {'met' if sac_step_melts <= budget else 'MISSED'}"
+        )
+        print(
+            f"  an extractor inferring z at every call: 5 passes over {kwargs['batch_size']} windows "
+            f"{1e3 * r['five_passes']:.1f} ms "
+            f"per step ({r['five_passes'] / sac_step_sb3:.2f}x SB3's step), against z, z' from one pass "
+            f"{1e3 * r['context']:.1f} ms ({r['context'] / sac_step_sb3:.2f}x)"
         )
         print(
             f"  collection per env step: SACMelts {1e3 * coll_melts:.3f} ms, SB3 {1e3 * coll_sac:.3f} ms, "
@@ -264,13 +346,16 @@ def main() -> None:
         rate = flops / max(ti_step, 1e-9) / 1e9
         print(f"  task-inference step: {ti_step:.3f} s, {flops / 1e9:.1f} GFLOP, {rate:.1f} GFLOP/s")
         rows.append(name)
+    backbones = {} if args.no_backbones else backbone_ratios(CPU_SIZED, common, env_steps, args.rounds)
     peak = matmul_gflops()
     print(f"fp32 matmul 1024^3 on {args.threads} thread(s): {peak:.1f} GFLOP/s")
     if not args.no_write:
-        write_results(args, env_steps, sac_steps, report, peak)
+        write_results(args, env_steps, sac_steps, report, peak, backbones)
 
 
-def write_results(args: argparse.Namespace, env_steps: int, sac_steps: int, report: dict, peak: float) -> None:
+def write_results(
+    args: argparse.Namespace, env_steps: int, sac_steps: int, report: dict, peak: float, backbones: dict
+) -> None:
     lines = [
         "# Throughput: SACMelts vs SB3 SAC (same run)",
         "",
@@ -329,7 +414,33 @@ def write_results(args: argparse.Namespace, env_steps: int, sac_steps: int, repo
         "FLOPs count multiply-adds as 2 over the GRU (input and recurrent matmuls), the posterior heads and both decoders "
         "on every target row (padding included), forward plus backward (= 3x forward); elementwise work is not counted.",
         "",
+        "One latent pass per batch against a features extractor that infers z at every call (five no-grad passes over "
+        "the batch's windows per gradient step), as a share of SB3's SAC step:",
+        "",
+        "| preset | z, z' from one pass (ms) | five passes (ms) | SB3 SAC step (ms) |",
+        "| --- | ---: | ---: | ---: |",
     ]
+    for name, r in report.items():
+        lines.append(
+            f"| {name} | {1e3 * r['context']:.1f} ({r['context'] / r['sac_step_sb3']:.2f}x) | "
+            f"{1e3 * r['five_passes']:.1f} ({r['five_passes'] / r['sac_step_sb3']:.2f}x) | {1e3 * r['sac_step_sb3']:.1f} |"
+        )
+    if backbones:
+        lines += [
+            "",
+            "Other backbones, CPU_SIZED sizes, `ent_coef='auto'`, the same nets, batch and schedule for both (best of the "
+            "alternated rounds):",
+            "",
+            "| backbone | collection / env step, MELTS vs plain (ms) | ratio | gradient step, MELTS vs plain (ms) | ratio |",
+            "| --- | ---: | ---: | ---: | ---: |",
+        ]
+        for name, r in backbones.items():
+            lines.append(
+                f"| {name}Melts vs {name} | {1e3 * r['coll_melts']:.3f} vs {1e3 * r['coll_plain']:.3f} | "
+                f"{r['coll_melts'] / r['coll_plain']:.2f} | {1e3 * r['step_melts']:.1f} vs {1e3 * r['step_plain']:.1f} | "
+                f"{r['step_melts'] / r['step_plain']:.2f} |"
+            )
+    lines.append("")
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text("\n".join(lines))
     print(f"wrote {RESULTS}")

@@ -10,6 +10,4 @@ eval_episodes: 1
 num_threads: 1
 hyperparams:
   learning_starts: 2000
-  prior_fit_start: 6000
-  prior_fit_interval: 4000
-  prior_fit_n_latents: 2048
+  prior_kwargs: {fit_start: 6000, fit_interval: 4000, fit_n_latents: 2048}

@@ -16,17 +16,17 @@ num_threads: 1
 hyperparams:
   context_size: 8
   latent_dim: 4
-  encoder_hidden_dim: 64
   buffer_size: 100000
   learning_starts: 1000
   batch_size: 128
   train_freq: [500, step]
   gradient_steps: 250
-  task_inference_batch_size: 256
-  task_inference_ratio: 2.0
-  reconstruction: episode
-  next_context: exact
-  prior_fit_start: 4000
-  prior_fit_interval: 2000
-  prior_fit_n_latents: 2048
+  # merged key by key into the preset's (the other task-inference settings stay cpu_sized's)
+  task_inference_kwargs:
+    encoder_hidden_dim: 64
+    batch_size: 256
+    ratio: 2.0
+    reconstruction: episode
+    next_context: exact
+  prior_kwargs: {fit_start: 4000, fit_interval: 2000, fit_n_latents: 2048}
   policy_kwargs: {net_arch: [128, 128]}

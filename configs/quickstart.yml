@@ -15,6 +15,4 @@ log_interval: 20
 hyperparams:
   buffer_size: 20000          # the whole run fits; keeps the checkpoints small
   learning_starts: 2000
-  prior_fit_start: 6000
-  prior_fit_interval: 4000
-  prior_fit_n_latents: 2048
+  prior_kwargs: {fit_start: 6000, fit_interval: 4000, fit_n_latents: 2048}

@@ -7,15 +7,15 @@ from typing import TYPE_CHECKING, Any
 from sb3_melts.version import __version__
 
 if TYPE_CHECKING:
-    from sb3_melts.melts import MeltsPolicy, SACMelts
+    from sb3_melts.melts import CrossQMelts, MeltsFeaturesExtractor, MeltsPolicy, SACMelts, TQCMelts
 
-__all__ = ["MeltsPolicy", "SACMelts", "__version__"]
+__all__ = ["CrossQMelts", "MeltsFeaturesExtractor", "MeltsPolicy", "SACMelts", "TQCMelts", "__version__"]
 
 
 def __getattr__(name: str) -> Any:
     # the algorithms are imported on first use, so that sb3_melts.dpmm and sb3_melts.task_inference can be used
     # (and tested) without importing SB3
-    if name in __all__:
+    if name in __all__ and name != "__version__":
         from sb3_melts import melts
 
         return getattr(melts, name)

@@ -89,10 +89,13 @@ def test_mirror_rejects_what_it_cannot_mirror() -> None:
     assert NumpyTaskEncoder.supports(th.device("cpu")) and not NumpyTaskEncoder.supports(th.device("cuda"))
 
 
-def _small_melts(env: object = "MeltsPoint-v0", **kwargs: object) -> SACMelts:
+def _small_melts(env: object = "MeltsPoint-v0", task_inference: dict | None = None, **kwargs: object) -> SACMelts:
     """A small SACMelts on CPU that acts from the first step; kwargs override the sizes."""
-    sizes = dict(context_size=5, latent_dim=3, encoder_hidden_dim=12, policy_kwargs=dict(net_arch=[8]), seed=0)
-    return SACMelts("MlpPolicy", env, learning_starts=0, device="cpu", **{**sizes, **kwargs})
+    sizes = dict(context_size=5, latent_dim=3, policy_kwargs=dict(net_arch=[8]), seed=0)
+    task_inference_kwargs = {"encoder_hidden_dim": 12, **(task_inference or {})}
+    return SACMelts(
+        "MlpPolicy", env, learning_starts=0, device="cpu", task_inference_kwargs=task_inference_kwargs, **{**sizes, **kwargs}
+    )
 
 
 def _policy_and_obs(n: int = 4) -> tuple[SACMelts, th.Tensor]:
@@ -106,12 +109,12 @@ def _policy_and_obs(n: int = 4) -> tuple[SACMelts, th.Tensor]:
 
 def test_acting_uses_the_mirror_with_the_same_latents_and_draws() -> None:
     model, obs = _policy_and_obs()
-    policy = model.policy
+    policy = model.policy.latents
     with th.no_grad():
         expected = policy.augment(obs, deterministic=True)
         got = policy.acting_input(obs, deterministic=True)
         np.testing.assert_allclose(got.numpy(), expected.numpy(), rtol=1e-5, atol=1e-6)
-        assert policy._numpy_encoder is not None
+        assert policy.mirror is not None
         # a sampled z: the same torch draws on both paths
         th.manual_seed(3)
         expected = policy.augment(obs)
@@ -123,8 +126,8 @@ def test_acting_uses_the_mirror_with_the_same_latents_and_draws() -> None:
 
 def test_acting_falls_back_to_torch_for_large_batches_and_gradients(monkeypatch: pytest.MonkeyPatch) -> None:
     model, obs = _policy_and_obs()
-    policy = model.policy
-    twin = copy.deepcopy(policy).double()  # float64 weights: torch, not the float32 mirror
+    policy = model.policy.latents
+    twin = copy.deepcopy(model.policy).double().latents  # float64 weights: torch, not the float32 mirror
 
     def refuse(*args: object, **kwargs: object) -> None:
         raise AssertionError("the numpy mirror was used")
@@ -138,7 +141,7 @@ def test_acting_falls_back_to_torch_for_large_batches_and_gradients(monkeypatch:
         assert twin.acting_input(obs.double(), deterministic=True).dtype == th.float64
     out = policy.acting_input(obs, deterministic=True)  # gradients on: torch, and they reach the encoder
     out.sum().backward()
-    assert policy.task_inference.context_encoder.gru.weight_hh_l0.grad is not None
+    assert policy.model.context_encoder.gru.weight_hh_l0.grad is not None
     with th.no_grad(), pytest.raises(AssertionError, match="mirror was used"):
         policy.acting_input(obs, deterministic=True)  # the spy works: batch 4 <= 8 takes the mirror
 
@@ -164,11 +167,11 @@ def test_mirror_is_safe_to_share_between_threads() -> None:
 
 def test_a_deep_copied_policy_acts_with_its_own_weights() -> None:
     model, obs = _policy_and_obs()
-    policy = model.policy
+    policy = model.policy.latents
     with th.no_grad():
         policy.acting_input(obs, deterministic=True)  # the mirror exists before the copy
-        twin = copy.deepcopy(policy)
-        for p in twin.task_inference.task_encoder.parameters():
+        twin = copy.deepcopy(model.policy).latents
+        for p in twin.model.task_encoder.parameters():
             p.add_(1.0)
         np.testing.assert_allclose(
             twin.acting_input(obs, deterministic=True).numpy(), twin.augment(obs, deterministic=True).numpy(), atol=1e-5
@@ -236,18 +239,18 @@ def test_stream_reads_in_full_a_window_that_does_not_continue_its_stream() -> No
 
 def test_streaming_sees_the_policys_optimizer_steps_and_loaded_weights() -> None:
     model, obs = _policy_and_obs(n=12)
-    policy = model.policy
+    policy, latents = model.policy, model.policy.latents
     windows = obs[:, policy.layout.window_slice].reshape(-1, policy.context_size, policy.layout.row_dim)
     masks = obs[:, policy.layout.mask_slice]
 
     def check(step: th.Tensor) -> None:
         with th.no_grad():
             np.testing.assert_allclose(
-                policy.acting_input(step, True).numpy(), policy.augment(step, True).numpy(), rtol=1e-5, atol=1e-5
+                latents.acting_input(step, True).numpy(), latents.augment(step, True).numpy(), rtol=1e-5, atol=1e-5
             )
 
     with policy.streaming(1):
-        assert policy._stream is not None
+        assert latents._stream is not None
         for t in range(4):
             check(obs[t : t + 1])
         # the learner's fused Adams change no parameter version counter; the learner's steps are seen all the same
@@ -274,7 +277,7 @@ def test_streaming_sees_the_policys_optimizer_steps_and_loaded_weights() -> None
         with policy.streaming(2):  # nested: another stream for two envs, then the first one again
             check(obs[7:9])
         check(obs[7:8])
-    assert policy._stream is None
+    assert latents._stream is None
 
 
 def test_collection_acts_with_the_stream_on_the_windows_it_sees() -> None:
@@ -284,8 +287,7 @@ def test_collection_acts_with_the_stream_on_the_windows_it_sees() -> None:
         make_vec_env("MeltsPoint-v0", n_envs=2, seed=0),
         train_freq=40,
         gradient_steps=2,
-        task_inference_ratio=1.0,  # the encoder's weights change between rollouts
-        task_inference_batch_size=8,
+        task_inference=dict(ratio=1.0, batch_size=8),  # the encoder's weights change between rollouts
         batch_size=8,
     )
     seen: list[tuple[np.ndarray, np.ndarray]] = []  # (stream's mu, full windows' mu) at each acting step
@@ -309,10 +311,9 @@ def test_sampled_latents_in_collection_are_reproducible_from_the_seed() -> None:
         model = _small_melts(
             context_size=4,
             latent_dim=2,
-            encoder_hidden_dim=8,
+            task_inference=dict(encoder_hidden_dim=8, batch_size=8),
             train_freq=30,
             gradient_steps=1,
-            task_inference_batch_size=8,
             batch_size=8,
             seed=4,
         )
@@ -341,7 +342,7 @@ def test_stream_reads_whole_windows_when_the_weights_change_every_step() -> None
 
 def test_only_the_streaming_thread_acts_through_the_stream(monkeypatch: pytest.MonkeyPatch) -> None:
     model, obs = _policy_and_obs(n=2)
-    policy = model.policy
+    policy = model.policy.latents
     used: list[str] = []
     encode = NumpyEncoderStream.encode
 

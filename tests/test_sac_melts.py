@@ -23,19 +23,20 @@ TINY = dict(
     gradient_steps=8,
     batch_size=32,
     buffer_size=1000,
-    task_inference_batch_size=32,
-    task_inference_ratio=0.25,
     context_size=4,
     latent_dim=3,
-    encoder_hidden_dim=16,
+    task_inference_kwargs=dict(batch_size=32, ratio=0.25, encoder_hidden_dim=16),
     policy_kwargs=dict(net_arch=[16, 16]),
     seed=0,
     device="cpu",
 )
 
 
-def tiny(env="MeltsPoint-v0", **kwargs) -> SACMelts:
-    return SACMelts("MlpPolicy", env, **{**TINY, **kwargs})
+def tiny(env="MeltsPoint-v0", task_inference=None, **kwargs) -> SACMelts:
+    """A tiny SACMelts; ``task_inference`` updates TINY's task_inference_kwargs."""
+    kwargs = {**TINY, **kwargs}
+    kwargs["task_inference_kwargs"] = {**TINY["task_inference_kwargs"], **(task_inference or {})}
+    return SACMelts("MlpPolicy", env, **kwargs)
 
 
 class NoTaskEnv(gym.Env):
@@ -70,10 +71,16 @@ def test_reference_defaults() -> None:
     model = SACMelts("MlpPolicy", "MeltsPoint-v0", device="cpu", buffer_size=1000)
     assert model.policy.net_arch == [300, 300, 300]
     assert float(model.ent_coef_tensor) == pytest.approx(0.2)
-    assert (model.gamma, model.tau, model.batch_size, model.task_inference_batch_size) == (0.99, 0.005, 256, 4096)
-    assert model.gradient_steps * model.task_inference_ratio == 8  # 2048 : 128 per 16,000 steps = 128 : 8 per 1,000
+    settings = model.task_inference_settings
+    assert (model.gamma, model.tau, model.batch_size, settings.batch_size) == (0.99, 0.005, 256, 4096)
+    assert model.gradient_steps * settings.ratio == 8  # 2048 : 128 per 16,000 steps = 128 : 8 per 1,000
     assert model.gradient_steps / model.train_freq.frequency == pytest.approx(2048 / 16000)
-    assert (model.context_size, model.latent_dim, model.kl_weight) == (16, 8, 5e-4)
+    assert (model.context_size, model.latent_dim, settings.kl_weight) == (16, 8, 5e-4)
+    assert (model.prior_settings.fit_start, model.prior_settings.fit_interval, model.prior_settings.fit_n_latents) == (
+        1_600_000,
+        16_000,
+        4096,
+    )
 
 
 def test_wrapper_passes_check_env() -> None:
@@ -259,27 +266,53 @@ class ImageObsEnv(gym.Env):
         (dict(latent_dim=0), "latent_dim must be an integer >= 1"),
         (dict(prior="gmm"), "prior must be one of"),
         (dict(kl_assignment="medium"), "kl_assignment must be one of"),
-        (dict(reconstruction="future"), "reconstruction must be one of"),
-        (dict(sac_context="mode"), "sac_context must be one of"),
-        (dict(next_context="again"), "next_context must be one of"),
-        (dict(recency="exp"), "recency must be one of"),
-        (dict(task_inference_ratio=-1), "task_inference_ratio must be >= 0"),
-        (dict(kl_weight=-1.0), "kl_weight must be >= 0"),
-        (dict(dpmm_kwargs=dict(gamma0=1.0)), "dpmm_kwargs were given"),
+        (dict(task_inference=dict(reconstruction="future")), r"task_inference_kwargs\['reconstruction'\] must be one of"),
+        (dict(task_inference=dict(sac_context="mode")), r"task_inference_kwargs\['sac_context'\] must be one of"),
+        (dict(task_inference=dict(next_context="again")), r"task_inference_kwargs\['next_context'\] must be one of"),
+        (dict(task_inference=dict(recency="exp")), r"task_inference_kwargs\['recency'\] must be one of"),
+        (dict(task_inference=dict(ratio=-1)), r"task_inference_kwargs\['ratio'\] must be a finite number >= 0"),
+        (dict(task_inference=dict(ratio=float("inf"))), r"task_inference_kwargs\['ratio'\] must be a finite number"),
+        (dict(task_inference=dict(kl_weight=-1.0)), r"task_inference_kwargs\['kl_weight'\] must be a finite number >= 0"),
+        (dict(task_inference=dict(kl_weight=float("inf"))), r"task_inference_kwargs\['kl_weight'\] must be a finite"),
+        (dict(task_inference=dict(lr=0.0)), r"task_inference_kwargs\['lr'\] must be a finite number > 0"),
+        (dict(task_inference=dict(ratoi=1.0)), r"task_inference_kwargs has no setting 'ratoi'. Did you mean 'ratio'"),
+        (dict(task_inference=dict(state_decoder_arch=[0])), r"state_decoder_arch'\]\[0\] must be an integer >= 1"),
+        (dict(prior_kwargs=dict(dpmm_kwargs=dict(gamma0=1.0))), "dpmm_kwargs'\\] were given but prior='gauss'"),
+        (dict(prior_kwargs=dict(fit_interval=0)), r"prior_kwargs\['fit_interval'\] must be an integer >= 1"),
+        (dict(prior_kwargs=dict(fit_n_latents=1)), r"prior_kwargs\['fit_n_latents'\] must be an integer >= 2"),
+        (dict(prior_kwargs=[1]), "prior_kwargs must be a dict"),
         (dict(optimize_memory_usage=True), "optimize_memory_usage"),
-        (dict(policy_kwargs=dict(latent_dim=5)), "Pass latent_dim to SACMelts directly"),
-        (dict(reconstruction_rows=0), "reconstruction_rows must be an integer >= 1"),
-        (dict(decode_chunk_rows=0), "decode_chunk_rows must be an integer >= 1"),
-        (dict(reconstruction="window", reconstruction_rows=8), "reconstruction_rows .* needs reconstruction='episode'"),
+        (dict(policy_kwargs=dict(latent_dim=5)), "Pass latent_dim in task_inference_kwargs or to the algorithm"),
+        (dict(task_inference=dict(reconstruction_rows=0)), r"reconstruction_rows'\] must be an integer >= 1"),
+        (dict(task_inference=dict(decode_chunk_rows=0)), r"decode_chunk_rows'\] must be an integer >= 1"),
+        (dict(task_inference=dict(reconstruction="window", reconstruction_rows=8)), "needs reconstruction='episode'"),
+        # the backbone's own arguments, which SB3 takes as given (issue 14): checked before anything is built
+        (dict(batch_size=0), "batch_size must be an integer >= 1, got 0"),
+        (dict(gamma=5), "gamma must be a finite number >= 0 and <= 1, got 5"),
+        (dict(buffer_size=3), "buffer_size must be larger than context_size=4"),
+        (dict(learning_rate=-1.0), "learning_rate must be a finite number > 0, got -1.0"),
+        (dict(learning_rate=float("nan")), "learning_rate must be a finite number > 0"),
+        (dict(tau=0.0), "tau must be a finite number > 0 and <= 1"),
+        (dict(train_freq=(0.5, "step")), r"train_freq\[0\] must be an integer >= 1"),
+        (dict(train_freq=(4, "steps")), "train_freq must be an integer or a pair"),
+        (dict(gradient_steps=-2), "gradient_steps must be an integer >= -1"),
+        (dict(n_steps=0), "n_steps must be an integer >= 1"),
+        (dict(ent_coef=-0.1), "ent_coef must be a finite number > 0"),
+        (dict(ent_coef="auto_-1"), "ent_coef must be a positive number, 'auto' or 'auto_<positive number>'"),
+        (dict(learning_starts=-1), "learning_starts must be an integer >= 0"),
+        (dict(check_finite="yes"), "check_finite must be True or False"),
     ],
 )
-def test_bad_arguments(kwargs, match) -> None:
+def test_bad_arguments(kwargs, match, monkeypatch) -> None:
+    made = []
+    monkeypatch.setattr(gym, "make", lambda *a, **k: made.append(a) or pytest.fail("an env was built"))
     with pytest.raises(ValueError, match=match):
         tiny(**kwargs)
+    assert not made  # refused before anything was built
 
 
 def test_episode_row_subsample_trains_on_k_rows_per_window(tmp_path) -> None:
-    model = tiny(reconstruction="episode", reconstruction_rows=5)
+    model = tiny(task_inference=dict(reconstruction="episode", reconstruction_rows=5))
     decoded: list[tuple[int, ...]] = []
     decode = model.policy.task_inference.decode
 
@@ -293,7 +326,7 @@ def test_episode_row_subsample_trains_on_k_rows_per_window(tmp_path) -> None:
     # every task-inference step decoded 5 rows per window of episodes longer than 5
     assert {shape[1] for shape in decoded} == {5} and model.replay_buffer.max_episode_length > 5
     model.save(tmp_path / "model.zip")
-    assert SACMelts.load(tmp_path / "model.zip", device="cpu").reconstruction_rows == 5
+    assert SACMelts.load(tmp_path / "model.zip", device="cpu").task_inference_settings.reconstruction_rows == 5
 
 
 def test_bad_vec_envs() -> None:
@@ -319,7 +352,8 @@ def test_device_auto() -> None:
 
 def test_dpmm_prior_fits_saves_and_loads(tmp_path) -> None:
     pytest.importorskip("sb3_melts.dpmm")
-    model = tiny(prior="dpmm", kl_assignment="hard", prior_fit_start=100, prior_fit_interval=40, prior_fit_n_latents=200)
+    prior_kwargs = dict(fit_start=100, fit_interval=40, fit_n_latents=200)
+    model = tiny(prior="dpmm", kl_assignment="hard", prior_kwargs=prior_kwargs)
     env = ContextObservation(gym.make("MeltsPoint-v0"), 4)
     obs, _ = env.reset(seed=0)
     assert model.infer_task(obs).cluster is None  # N(0, I) until the first fit
@@ -362,14 +396,14 @@ def test_eval_callback_on_a_wrapped_eval_env(tmp_path) -> None:
     "options",
     [
         dict(next_context="exact", sac_context="sample", reconstruction="episode", recency="paper"),
-        dict(next_context="same", sac_context="mean", reconstruction="window", recency="uniform", ent_coef="auto"),
+        dict(next_context="same", sac_context="mean", reconstruction="window", recency="uniform"),
     ],
 )
 def test_context_options_run(options) -> None:
-    model = tiny(**options).learn(100)
+    model = tiny(task_inference=options, ent_coef="auto" if options["next_context"] == "same" else 0.2).learn(100)
     assert np.isfinite(model.logger.name_to_value["train/critic_loss"])
     data = model.replay_buffer.sample(8)
-    z, next_z = model.policy.sac_latents(data.contexts, data.context_masks)
+    z, next_z = model.policy.latents.sac_latents(data.contexts, data.context_masks)
     with th.no_grad():
         own = model.policy.task_inference.encode(data.contexts[:, 1:], data.context_masks[:, 1:]).mu
     if options["next_context"] == "exact" and options["sac_context"] == "mean":
@@ -379,9 +413,9 @@ def test_context_options_run(options) -> None:
 
 
 def test_exact_next_context_is_the_window_of_s_prime() -> None:
-    model = tiny(next_context="exact", sac_context="mean").learn(100)
+    model = tiny(task_inference=dict(next_context="exact", sac_context="mean")).learn(100)
     data = model.replay_buffer.sample(16)
-    z, next_z = model.policy.sac_latents(data.contexts, data.context_masks)
+    z, next_z = model.policy.latents.sac_latents(data.contexts, data.context_masks)
     with th.no_grad():
         th.testing.assert_close(z, model.policy.task_inference.encode(data.contexts[:, :-1], data.context_masks[:, :-1]).mu)
         th.testing.assert_close(next_z, model.policy.task_inference.encode(data.contexts[:, 1:], data.context_masks[:, 1:]).mu)

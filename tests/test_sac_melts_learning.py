@@ -20,10 +20,7 @@ N_W = 8
 SMALL = dict(
     context_size=N_W,
     latent_dim=4,
-    encoder_hidden_dim=32,
-    task_inference_batch_size=128,
-    reconstruction="window",
-    sac_context="mean",
+    task_inference_kwargs=dict(encoder_hidden_dim=32, batch_size=128, reconstruction="window", sac_context="mean"),
     ent_coef=0.05,
     learning_rate=1e-3,
     gamma=0.95,
@@ -56,9 +53,8 @@ def probe_accuracy(model: SACMelts, last: int) -> float:
 def test_linear_probe_on_z_finds_the_base_task() -> None:
     """After a short run, z of the agent's own windows tells the base task far above chance (1/3), and far above the
     same probe on the untrained encoder's latents."""
-    model = SACMelts(
-        "MlpPolicy", "MeltsPoint-v0", **SMALL, gradient_steps=10, task_inference_ratio=4.0, buffer_size=4000, seed=0
-    )
+    kwargs = {**SMALL, "task_inference_kwargs": {**SMALL["task_inference_kwargs"], "ratio": 4.0}}
+    model = SACMelts("MlpPolicy", "MeltsPoint-v0", **kwargs, gradient_steps=10, buffer_size=4000, seed=0)
     model.learn(1000)  # warm-up: random actions, no training yet
     untrained = probe_accuracy(model, 1000)
     model.learn(2000, reset_num_timesteps=False)  # 400 SAC steps, 1600 task-inference steps
@@ -86,7 +82,16 @@ def zero_shot_return(model, wrap: bool, n_episodes: int = 30) -> float:
 
 # docs/sacmelts.md, "Learning signal": the latent must explain whole episodes (window reconstruction only learns the
 # local reward level), with 2 encoder steps per SAC step and a GRU of 64.
-MELTS_RETURN = {**SMALL, "reconstruction": "episode", "next_context": "exact", "encoder_hidden_dim": 64}
+MELTS_RETURN = {
+    **SMALL,
+    "task_inference_kwargs": {
+        **SMALL["task_inference_kwargs"],
+        "reconstruction": "episode",
+        "next_context": "exact",
+        "encoder_hidden_dim": 64,
+        "ratio": 2.0,
+    },
+}
 SAC_SHARED = ("ent_coef", "learning_rate", "gamma", "batch_size", "train_freq", "learning_starts", "policy_kwargs", "device")
 
 
@@ -100,15 +105,9 @@ def train_and_evaluate(job: tuple[str, int, int, int]) -> float:
     algo, seed, budget, task_inference_batch = job
     th.set_num_threads(1)
     if algo == "melts":
-        model = SACMelts(
-            "MlpPolicy",
-            "MeltsPoint-v0",
-            **{**MELTS_RETURN, "task_inference_batch_size": task_inference_batch},
-            gradient_steps=25,
-            task_inference_ratio=2.0,
-            buffer_size=budget,
-            seed=seed,
-        )
+        task_inference = {**MELTS_RETURN["task_inference_kwargs"], "batch_size": task_inference_batch}
+        kwargs = {**MELTS_RETURN, "task_inference_kwargs": task_inference}
+        model = SACMelts("MlpPolicy", "MeltsPoint-v0", **kwargs, gradient_steps=25, buffer_size=budget, seed=seed)
         return zero_shot_return(model.learn(budget), wrap=True)
     sac_kwargs = {k: SMALL[k] for k in SAC_SHARED}
     model = SAC("MlpPolicy", "MeltsPoint-v0", **sac_kwargs, gradient_steps=25, buffer_size=budget, seed=seed)

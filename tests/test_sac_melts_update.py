@@ -17,15 +17,18 @@ SMALL = dict(
     gradient_steps=8,
     batch_size=32,
     buffer_size=1000,
-    task_inference_batch_size=32,
-    task_inference_ratio=0.25,
     context_size=4,
     latent_dim=3,
-    encoder_hidden_dim=16,
     policy_kwargs=dict(net_arch=[16, 16]),
     seed=0,
     device="cpu",
 )
+TASK_INFERENCE = dict(batch_size=32, ratio=0.25, encoder_hidden_dim=16)
+
+
+def small(task_inference: dict | None = None, **kwargs) -> SACMelts:
+    kwargs = {**SMALL, **kwargs, "task_inference_kwargs": {**TASK_INFERENCE, **(task_inference or {})}}
+    return SACMelts("MlpPolicy", "MeltsPoint-v0", **kwargs)
 
 
 def hand_written_sac_update(model: SACMelts, gradient_steps: int, batch_size: int) -> None:
@@ -39,7 +42,7 @@ def hand_written_sac_update(model: SACMelts, gradient_steps: int, batch_size: in
     model._update_learning_rate(optimizers)
     for gradient_step in range(gradient_steps):
         data = model.replay_buffer.sample(batch_size, env=model._vec_normalize_env)
-        z, next_z = model.policy.sac_latents(data.contexts, data.context_masks)
+        z, next_z = model.policy.latents.sac_latents(data.contexts, data.context_masks)
         observations = th.cat([data.observations, z], dim=1)
         next_observations = th.cat([data.next_observations, next_z], dim=1)
         actions_pi, log_prob = model.actor.action_log_prob(observations)
@@ -88,14 +91,14 @@ def _sac_state(model: SACMelts) -> dict[str, th.Tensor]:
     "options",
     [
         dict(),
-        dict(next_context="exact", ent_coef="auto"),
-        dict(next_context="same", sac_context="mean", target_update_interval=2),
+        dict(task_inference=dict(next_context="exact"), ent_coef="auto"),
+        dict(task_inference=dict(next_context="same", sac_context="mean"), target_update_interval=2),
     ],
 )
 def test_sac_step_is_the_hand_written_update_bit_for_bit(options) -> None:
-    models = [SACMelts("MlpPolicy", "MeltsPoint-v0", **{**SMALL, **options}).learn(200) for _ in range(2)]
+    models = [small(**options).learn(200) for _ in range(2)]
     for model in models:
-        model.task_inference_ratio = 0.0  # the SAC part of train() alone
+        model.task_learner.ratio = 0.0  # the SAC part of train() alone
         model.replay_buffer.seed(7)
     th.manual_seed(7)  # the same draws for both: the global generator, reseeded before each update
     hand_written_sac_update(models[0], 6, 32)
@@ -111,8 +114,7 @@ def test_sac_step_is_the_hand_written_update_bit_for_bit(options) -> None:
 @pytest.mark.parametrize("next_context", ["shifted", "exact", "same"])
 def test_n_step_returns_reach_the_backbone_update(next_context, monkeypatch) -> None:
     gamma, n = 0.9, 3
-    options = dict(gamma=gamma, sac_context="mean", next_context=next_context, n_steps=n)
-    model = SACMelts("MlpPolicy", "MeltsPoint-v0", **{**SMALL, **options})
+    model = small(dict(sac_context="mean", next_context=next_context), gamma=gamma, n_steps=n)
     seen = []
     sample = LatentReplayView.sample
     monkeypatch.setattr(LatentReplayView, "sample", lambda self, *a, **k: seen.append(sample(self, *a, **k)) or seen[-1])
@@ -125,7 +127,7 @@ def test_n_step_returns_reach_the_backbone_update(next_context, monkeypatch) -> 
     # z' is the latent of the window of s'_q, the state the return bootstraps from
     model.replay_buffer.seed(1)
     data = model.replay_buffer.sample(64)
-    z, next_z = model.policy.sac_latents(data.contexts, data.context_masks, data.next_rows)
+    z, next_z = model.policy.latents.sac_latents(data.contexts, data.context_masks, data.next_rows)
     n_w, ti = model.context_size, model.policy.task_inference
     with th.no_grad():
         th.testing.assert_close(z, ti.encode(data.contexts[:, :n_w], data.context_masks[:, :n_w]).mu)

@@ -36,14 +36,10 @@ MELTS_TINY = [
     "learning_starts:100",
     "train_freq:50",
     "gradient_steps:10",
-    "task_inference_batch_size:32",
-    "reconstruction:window",
-    "prior_fit_start:100",
-    "prior_fit_interval:100",
-    "prior_fit_n_latents:32",
+    "task_inference_kwargs:dict(batch_size=32, reconstruction='window', encoder_hidden_dim=16)",
+    "prior_kwargs:dict(fit_start=100, fit_interval=100, fit_n_latents=32)",
     "context_size:4",
     "latent_dim:2",
-    "encoder_hidden_dim:16",
     "policy_kwargs:dict(net_arch=[16])",
 ]
 SAC_TINY = ["learning_starts:100", "policy_kwargs:dict(net_arch=[16])"]

@@ -79,7 +79,11 @@ def test_baselines_set_aside_melts_only_kwargs():
         (["--algo", "sac", "-params", "batch_size:1.5"], "must be int, got float 1.5"),
         (["--algo", "melts_gauss", "-params", "prior:dpmm"], "contradicts"),
         (["--algo", "sac", "-params", "seed:3"], "Set .seed. with its own flag"),
-        (["--algo", "melts_dpmm", "-params", "reconstruction:windw"], "valid choices: .episode., .window."),
+        (
+            ["--algo", "melts_dpmm", "-params", "task_inference_kwargs:dict(reconstruction='windw')"],
+            r"task_inference_kwargs\['reconstruction'\] must be one of \('episode', 'window'\)",
+        ),
+        (["--algo", "melts_dpmm", "-params", "task_inference_ratio:2"], r"is now task_inference_kwargs\['ratio'\]"),
         (["--algo", "melts_dpmm", "-params", "train_freq:abc"], "must be int \\| tuple"),
         (["--vec-env", "threads"], "Valid choices: dummy, subproc"),
         (["--preset", "gpu"], "Valid choices: cpu_sized, none, reference"),
@@ -213,9 +217,9 @@ def test_entry_points_and_module_layout():
     assert sb3_melts.train.main is sb3_melts.cli.main.main
     setup = configparser.ConfigParser()
     setup.read(os.path.join(ROOT, "setup.cfg"))
-    script = dict(
-        line.split(" = ") for line in setup["options.entry_points"]["console_scripts"].strip().splitlines()
-    )["sb3-melts-train"]
+    script = dict(line.split(" = ") for line in setup["options.entry_points"]["console_scripts"].strip().splitlines())[
+        "sb3-melts-train"
+    ]
     module, _, name = script.partition(":")
     assert getattr(__import__(module, fromlist=[name]), name) is sb3_melts.cli.main.main
     for args in (["train.py"], ["-m", "sb3_melts.train"]):
@@ -227,7 +231,5 @@ def test_entry_points_and_module_layout():
         with open(path) as file:
             source = file.read()
         assert source.count("\n") < 500, path
-        imported = {
-            node.module for node in ast.walk(ast.parse(source)) if isinstance(node, ast.ImportFrom) and node.module
-        }
+        imported = {node.module for node in ast.walk(ast.parse(source)) if isinstance(node, ast.ImportFrom) and node.module}
         assert "sb3_melts.train" not in imported, path

@@ -44,6 +44,14 @@ ALGO_SPECS: dict[str, AlgoSpec] = {
     "melts_gauss": AlgoSpec("sb3_melts", "SACMelts", prior="gauss"),
     "sac": AlgoSpec("stable_baselines3", "SAC", melts_class="SACMelts"),
     "sac_oracle": AlgoSpec("stable_baselines3", "SAC", oracle=True, melts_class="SACMelts"),
+    "melts_tqc_dpmm": AlgoSpec("sb3_melts", "TQCMelts", prior="dpmm"),
+    "melts_tqc_gauss": AlgoSpec("sb3_melts", "TQCMelts", prior="gauss"),
+    "tqc": AlgoSpec("sb3_contrib", "TQC", melts_class="TQCMelts"),
+    "tqc_oracle": AlgoSpec("sb3_contrib", "TQC", oracle=True, melts_class="TQCMelts"),
+    "melts_crossq_dpmm": AlgoSpec("sb3_melts", "CrossQMelts", prior="dpmm"),
+    "melts_crossq_gauss": AlgoSpec("sb3_melts", "CrossQMelts", prior="gauss"),
+    "crossq": AlgoSpec("sb3_contrib", "CrossQ", melts_class="CrossQMelts"),
+    "crossq_oracle": AlgoSpec("sb3_contrib", "CrossQ", oracle=True, melts_class="CrossQMelts"),
 }
 ALGOS = tuple(ALGO_SPECS)
 PRESETS = ("none", "reference", "cpu_sized")

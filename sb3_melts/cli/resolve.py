@@ -60,12 +60,14 @@ def check_device(device: str) -> str:
     return device
 
 
-def _preset(name: str) -> dict[str, Any]:
+def _preset(name: str, hyperparams: dict[str, Any]) -> dict[str, Any]:
+    """The preset with ``hyperparams`` on top; the grouped dict kwargs (task_inference_kwargs, ...) key by key."""
+    hyperparams = {k: parse_value(v) if k.endswith("_kwargs") and isinstance(v, str) else v for k, v in hyperparams.items()}
     if name == "none":
-        return {}
+        return copy.deepcopy(hyperparams)
     from sb3_melts.melts import presets
 
-    return copy.deepcopy(getattr(presets, name.upper()))
+    return presets.merge(getattr(presets, name.upper()), hyperparams)
 
 
 def resolve_hyperparams(algo: str, preset: str, hyperparams: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -77,8 +79,11 @@ def resolve_hyperparams(algo: str, preset: str, hyperparams: dict[str, Any]) -> 
 
     :return: (the constructor kwargs, the ignored ones)
     """
+    from sb3_melts.melts.settings import MOVED_KWARGS
+
     spec = ALGO_SPECS[algo]
-    merged = {**_preset(preset), **hyperparams}
+    merged = _preset(preset, hyperparams)
+    from_preset_only = set(_preset(preset, {})) - set(hyperparams)  # e.g. tau, which CrossQ has not
     if spec.is_melts and "prior" in merged and merged["prior"] != spec.prior:
         raise ConfigError(
             f"--algo {algo} sets prior={spec.prior!r}; the hyperparameter prior={merged['prior']!r} contradicts it"
@@ -94,14 +99,16 @@ def resolve_hyperparams(algo: str, preset: str, hyperparams: dict[str, Any]) -> 
             out[key] = value
             continue
         if key not in params:
-            if key in melts_params:
+            if key in melts_params or key in from_preset_only:
                 ignored[key] = value
                 continue
+            moved = MOVED_KWARGS.get(key) if spec.is_melts else None
+            if moved is not None:
+                group, name = moved
+                raise ConfigError(f"Hyperparameter {key!r} is now {group}['{name}']: write {group}:\"dict({name}=...)\"")
             raise ConfigError(suggest(key, params, f"hyperparameter for {algo} ({cls.__name__})"))
         if key in ("seed", "device", "env", "verbose", "tensorboard_log"):
             raise ConfigError(f"Set {key!r} with its own flag (--{key.replace('_', '-')}), not as a hyperparameter")
-        if key == "policy_kwargs" and isinstance(value, str):
-            value = parse_value(value)
         out[key] = check_type(key, value, params[key].annotation, "hyperparams")
     policy_class = _policy_class(algo, cls, out.get("policy", "MlpPolicy"))
     if out.get("policy_kwargs"):

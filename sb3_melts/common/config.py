@@ -246,9 +246,18 @@ def constructor_parameters(cls: type) -> dict[str, inspect.Parameter]:
     The keyword parameters of ``cls.__init__`` (without self, policy, env, observation / action spaces and private
     ones), with postponed annotations resolved (left as strings, hence unchecked, where they cannot be).
     """
-    try:
-        params = inspect.signature(cls.__init__, eval_str=True).parameters
-    except (NameError, TypeError, AttributeError):
-        params = inspect.signature(cls.__init__).parameters
     skip = ("self", "policy", "env", "observation_space", "action_space", "lr_schedule", "args", "kwargs")
-    return {k: p for k, p in params.items() if k not in skip and not k.startswith("_")}
+    out: dict[str, inspect.Parameter] = {}
+    # a constructor that passes **kwargs on (a policy mixin over SB3's policy) takes its bases' parameters too
+    for klass in cls.__mro__:
+        init = klass.__dict__.get("__init__")
+        if init is None or klass is object:
+            continue
+        try:
+            params = inspect.signature(init, eval_str=True).parameters
+        except (NameError, TypeError, AttributeError):
+            params = inspect.signature(init).parameters
+        out.update({k: p for k, p in params.items() if k not in skip and not k.startswith("_") and k not in out})
+        if not any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
+            break
+    return out

@@ -25,7 +25,7 @@ class LatentReplayView:
     actor, critics and target critics all consume the same ``[s, z]`` tensors.
 
     :param buffer: the replay buffer
-    :param latents: z and z' of a batch (for instance ``MeltsPolicy.sac_latents`` on its context rows)
+    :param latents: z and z' of a batch (for instance ``TaskLatents.sac_latents`` on its context rows)
     """
 
     def __init__(self, buffer: MeltsReplayBuffer, latents: LatentFunction) -> None:

@@ -1,11 +1,13 @@
 """Constructor kwargs of :class:`~sb3_melts.SACMelts` for the reference setting and for a 2-core CPU.
 
-Use them as ``SACMelts("MlpPolicy", env, **REFERENCE, prior="dpmm")``; any kwarg can be overridden after the
-``**``. ``train.py`` configs read them by name.
+Use them as ``SACMelts("MlpPolicy", env, **REFERENCE, prior="dpmm")`` (or with TQCMelts / CrossQMelts); change
+some with :func:`merge`, which merges the grouped kwargs (``task_inference_kwargs``, ``prior_kwargs``,
+``policy_kwargs``) key by key. ``train.py`` configs read them by name.
 """
 
 from __future__ import annotations
 
+import copy
 from typing import Any
 
 #: The authors' c8 configuration (``configs/c8/c8-{dpmm,gauss}.json`` and the code's defaults), in SB3 terms.
@@ -18,9 +20,7 @@ from typing import Any
 REFERENCE: dict[str, Any] = dict(
     context_size=16,
     latent_dim=8,
-    encoder_hidden_dim=None,  # 5 * (2 * obs_dim + action_dim + 1): 235 on MeltsCheetah8-v0
     learning_rate=3e-4,
-    task_inference_lr=3e-4,
     buffer_size=10_000_000,
     learning_starts=16_000,
     batch_size=256,
@@ -28,21 +28,46 @@ REFERENCE: dict[str, Any] = dict(
     gamma=0.99,
     train_freq=(16_000, "step"),
     gradient_steps=2048,
-    task_inference_batch_size=4096,
-    task_inference_ratio=128 / 2048,
-    reconstruction="episode",
-    state_loss_weight=1 / 3,
-    reward_loss_weight=1 / 3,
-    kl_weight=5e-4,
-    recency="linear",
     ent_coef=0.2,
-    sac_context="sample",
-    next_context="same",
-    prior_fit_start=100 * 16_000,
-    prior_fit_interval=16_000,
-    prior_fit_n_latents=4096,
+    task_inference_kwargs=dict(
+        encoder_hidden_dim=None,  # 5 * (2 * obs_dim + action_dim + 1): 235 on MeltsCheetah8-v0
+        lr=3e-4,
+        batch_size=4096,
+        ratio=128 / 2048,
+        reconstruction="episode",
+        state_loss_weight=1 / 3,
+        reward_loss_weight=1 / 3,
+        kl_weight=5e-4,
+        recency="linear",
+        sac_context="sample",
+        next_context="same",
+    ),
+    prior_kwargs=dict(fit_start=100 * 16_000, fit_interval=16_000, fit_n_latents=4096),
     policy_kwargs=dict(net_arch=[300, 300, 300]),
 )
+
+#: The kwargs whose values are dicts of settings: :func:`merge` merges them key by key.
+GROUPED_KWARGS = ("task_inference_kwargs", "prior_kwargs", "policy_kwargs")
+
+
+def merge(base: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
+    """
+    A preset with some kwargs changed: a grouped kwarg (``task_inference_kwargs``, ``prior_kwargs``,
+    ``policy_kwargs``) is merged key by key, so ``merge(CPU_SIZED, dict(task_inference_kwargs=dict(ratio=2)))``
+    keeps the preset's other task-inference settings; any other kwarg is replaced.
+
+    :param base: the preset (not modified)
+    :param overrides: the kwargs to change
+    :return: a new dict of constructor kwargs
+    """
+    out = copy.deepcopy(base)
+    for key, value in overrides.items():
+        if key in GROUPED_KWARGS and isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = {**out[key], **copy.deepcopy(value)}
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
 
 #: A setting for short runs on a 2-core CPU (the README's main job): the reference's network shapes where they
 #: are cheap, and smaller where the reference is GPU-sized. Task-inference batches of 256 windows that reconstruct
@@ -50,20 +75,19 @@ REFERENCE: dict[str, Any] = dict(
 #: [256, 256], twice the reference's update-to-data ratio (0.256 SAC steps per env step; one task-inference step
 #: per 8 SAC steps) and a DPMM that starts after 20,000 steps and refits every 10,000. Not tuned for returns:
 #: chosen for CPU time per env step.
-CPU_SIZED: dict[str, Any] = {
-    **REFERENCE,
-    "encoder_hidden_dim": 128,
-    "buffer_size": 300_000,
-    "learning_starts": 2000,
-    "train_freq": (1000, "step"),
-    "gradient_steps": 256,
-    "task_inference_batch_size": 256,
-    "task_inference_ratio": 1 / 8,
-    "reconstruction": "window",
-    "next_context": "shifted",
-    "prior_fit_start": 20_000,
-    "prior_fit_interval": 10_000,
-    "policy_kwargs": dict(net_arch=[256, 256]),
-}
+CPU_SIZED: dict[str, Any] = merge(
+    REFERENCE,
+    dict(
+        buffer_size=300_000,
+        learning_starts=2000,
+        train_freq=(1000, "step"),
+        gradient_steps=256,
+        task_inference_kwargs=dict(
+            encoder_hidden_dim=128, batch_size=256, ratio=1 / 8, reconstruction="window", next_context="shifted"
+        ),
+        prior_kwargs=dict(fit_start=20_000, fit_interval=10_000),
+        policy_kwargs=dict(net_arch=[256, 256]),
+    ),
+)
 
-__all__ = ["CPU_SIZED", "REFERENCE"]
+__all__ = ["CPU_SIZED", "GROUPED_KWARGS", "REFERENCE", "merge"]

@@ -10,6 +10,7 @@ from torch import nn
 
 from sb3_melts.task_inference.decoders import TransitionDecoder, reference_decoder_arch
 from sb3_melts.task_inference.encoders import ContextEncoder, TaskEncoder, reparameterize
+from sb3_melts.task_inference.init import WEIGHT_INITS, WeightInit, init_mlp
 
 
 class Posterior(NamedTuple):
@@ -31,6 +32,11 @@ class TaskInferenceModel(nn.Module):
     :param hidden_dim: GRU width (``None``: the reference's 5 * row_dim, 235 on Half-Cheetah)
     :param state_decoder_arch: hidden sizes of the s' decoder (``None``: 5 * input, as the reference)
     :param reward_decoder_arch: hidden sizes of the r decoder (``None``: 5, 5, 2.5 * input, as the reference)
+    :param weight_init: ``"pytorch"`` (defaults) or ``"reference"`` (the reference's rlkit initialisation of the
+        decoders, after PyTorch's; the GRU and the posterior heads keep PyTorch's, as there)
+    :param context_encoder_class: the context encoder (``None``: :class:`ContextEncoder`, a GRU), built as
+        ``cls(row_dim, hidden_dim)``; it maps ``(contexts (B, T, row_dim), masks (B, T))`` to ``(B, hidden_dim)``
+        features, and may offer ``hidden_states`` (the features after every row) for :meth:`encode_pair`'s one pass
     """
 
     def __init__(
@@ -41,6 +47,8 @@ class TaskInferenceModel(nn.Module):
         hidden_dim: int | None = None,
         state_decoder_arch: Sequence[int] | None = None,
         reward_decoder_arch: Sequence[int] | None = None,
+        weight_init: WeightInit = "pytorch",
+        context_encoder_class: type[nn.Module] | None = None,
     ) -> None:
         super().__init__()
         self.obs_dim = obs_dim
@@ -51,7 +59,7 @@ class TaskInferenceModel(nn.Module):
         if self.hidden_dim < 1:
             raise ValueError(f"hidden_dim must be >= 1, got {hidden_dim}")
         default_state, default_reward = reference_decoder_arch(obs_dim + action_dim + latent_dim)
-        self.context_encoder = ContextEncoder(self.row_dim, self.hidden_dim)
+        self.context_encoder = (context_encoder_class or ContextEncoder)(self.row_dim, self.hidden_dim)
         self.task_encoder = TaskEncoder(self.hidden_dim, latent_dim)
         self.state_decoder = TransitionDecoder(
             obs_dim, action_dim, latent_dim, obs_dim, state_decoder_arch if state_decoder_arch is not None else default_state
@@ -59,6 +67,11 @@ class TaskInferenceModel(nn.Module):
         self.reward_decoder = TransitionDecoder(
             obs_dim, action_dim, latent_dim, 1, reward_decoder_arch if reward_decoder_arch is not None else default_reward
         )
+        if weight_init not in WEIGHT_INITS:
+            raise ValueError(f"weight_init must be one of {WEIGHT_INITS}, got {weight_init!r}")
+        if weight_init == "reference":
+            init_mlp(self.state_decoder)
+            init_mlp(self.reward_decoder)
         #: bumped by every optimizer step that a learner makes: fused optimizer kernels leave the parameters' version
         #: counters alone, and the acting stream must see every change of the encoder's weights
         self.weights_version = 0
@@ -95,16 +108,31 @@ class TaskInferenceModel(nn.Module):
         :param context_size: n_w, with ``next_rows``
         :return: the posteriors of s and of s'
         """
-        features = self.context_encoder.hidden_states(contexts, masks)
+        n_w = contexts.shape[1] - 1 if next_rows is None else context_size
+        if next_rows is not None and not 1 <= context_size < contexts.shape[1]:
+            raise ValueError(f"context_size must be in [1, {contexts.shape[1]}) with next_rows, got {context_size}")
+        hidden_states = getattr(self.context_encoder, "hidden_states", None)
+        if hidden_states is None:
+            # an encoder without per-row features: the two prefixes in two calls
+            return self._encode_prefixes(contexts, masks, next_rows, n_w)
+        features = hidden_states(contexts, masks)
         if next_rows is None:
             pair = features[:, -2:]
         else:
-            if not 1 <= context_size < contexts.shape[1]:
-                raise ValueError(f"context_size must be in [1, {contexts.shape[1]}) with next_rows, got {context_size}")
             batch = th.arange(features.shape[0], device=features.device)
-            pair = th.stack([features[:, context_size - 1], features[batch, next_rows]], dim=1)
+            pair = th.stack([features[:, n_w - 1], features[batch, next_rows]], dim=1)
         mu, log_var = self.task_encoder(pair)
         return Posterior(mu[:, 0], log_var[:, 0]), Posterior(mu[:, 1], log_var[:, 1])
+
+    def _encode_prefixes(
+        self, contexts: th.Tensor, masks: th.Tensor | None, next_rows: th.Tensor | None, n_w: int
+    ) -> tuple[Posterior, Posterior]:
+        first = self.encode(contexts[:, :n_w], None if masks is None else masks[:, :n_w])
+        if next_rows is None:
+            return first, self.encode(contexts, masks)
+        # rows after q are zeroed: the encoder reads the prefix up to q of every sample
+        keep = (th.arange(contexts.shape[1], device=contexts.device)[None, :] <= next_rows[:, None]).to(contexts.dtype)
+        return first, self.encode(contexts * keep[..., None], keep if masks is None else masks * keep)
 
     def decode(self, obs: th.Tensor, actions: th.Tensor, latents: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """

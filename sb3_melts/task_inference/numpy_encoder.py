@@ -18,6 +18,7 @@ from collections.abc import Callable, Hashable
 import numpy as np
 import torch as th
 from scipy.special import expit
+from torch import nn
 
 from sb3_melts.task_inference.encoders import ContextEncoder, TaskEncoder
 
@@ -102,6 +103,20 @@ class NumpyTaskEncoder:
     def dtype(self) -> th.dtype:
         """dtype of the mirrored parameters (only float32 can be mirrored)"""
         return self._params[1].dtype
+
+    @staticmethod
+    def can_mirror(context_encoder: nn.Module, task_encoder: nn.Module) -> bool:
+        """
+        Whether the pair is this package's GRU encoder and linear heads, unchanged (a subclass that overrides how
+        either reads its input cannot be mirrored, and acts through torch).
+        """
+        if not isinstance(context_encoder, ContextEncoder) or not isinstance(task_encoder, TaskEncoder):
+            return False
+        overridden = type(context_encoder).forward is not ContextEncoder.forward
+        if overridden or type(task_encoder).forward is not TaskEncoder.forward:
+            return False
+        gru = getattr(context_encoder, "gru", None)
+        return isinstance(gru, nn.GRU) and gru.num_layers == 1 and not gru.bidirectional and gru.bias and gru.batch_first
 
     @staticmethod
     def supports(device: th.device) -> bool:

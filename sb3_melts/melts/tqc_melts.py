@@ -1,0 +1,127 @@
+"""TQCMelts: MELTS on sb3-contrib's TQC (truncated quantile critics)."""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar, Literal
+
+import torch as th
+from sb3_contrib import TQC
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.noise import ActionNoise
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, Schedule
+
+from sb3_melts.melts.algorithm import MeltsAlgorithm
+from sb3_melts.melts.policies import MeltsTQCPolicy
+from sb3_melts.melts.sac_melts import MELTS_PARAMETERS_DOC
+
+
+class TQCMelts(MeltsAlgorithm, TQC):
+    """
+    MELTS with sb3-contrib's TQC as the backbone: the task inference, the replay buffer, the schedule and every MELTS
+    argument are :class:`~sb3_melts.SACMelts`'s; the gradient steps are TQC's own ``train()`` on ``[s, z]`` batches.
+
+    The MELTS schedule defaults are SACMelts's (the reference's ratios per env step); the TQC arguments keep TQC's
+    defaults (``ent_coef="auto"``, ``top_quantiles_to_drop_per_net=2``, the policy's ``net_arch``).
+
+    :param policy: ``"MlpPolicy"`` (:class:`~sb3_melts.melts.policies.MeltsTQCPolicy`), a subclass, or
+        ``TQCPolicy`` with ``policy_kwargs=dict(features_extractor_class=MeltsFeaturesExtractor)``
+    :param env: as for SACMelts
+    :param top_quantiles_to_drop_per_net: as in TQC
+    :param kwargs_doc: the other arguments are SacMelts's and TQC's, with the same meaning
+    """
+
+    __doc__ = (__doc__ or "") + MELTS_PARAMETERS_DOC
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MeltsTQCPolicy}
+
+    def __init__(
+        self,
+        policy: str | type[BasePolicy],
+        env: GymEnv | str | None,
+        learning_rate: float | Schedule = 3e-4,
+        buffer_size: int = 1_000_000,
+        learning_starts: int = 1000,
+        batch_size: int = 256,
+        tau: float = 0.005,
+        gamma: float = 0.99,
+        train_freq: int | tuple[int, str] = (1000, "step"),
+        gradient_steps: int = 128,
+        action_noise: ActionNoise | None = None,
+        replay_buffer_class: type[ReplayBuffer] | None = None,
+        replay_buffer_kwargs: dict[str, Any] | None = None,
+        optimize_memory_usage: bool = False,
+        n_steps: int = 1,
+        ent_coef: str | float = "auto",
+        target_update_interval: int = 1,
+        target_entropy: str | float = "auto",
+        top_quantiles_to_drop_per_net: int = 2,
+        use_sde: bool = False,
+        sde_sample_freq: int = -1,
+        use_sde_at_warmup: bool = False,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        context_size: int = 16,
+        latent_dim: int = 8,
+        prior: Literal["gauss", "dpmm"] = "gauss",
+        kl_assignment: Literal["soft", "hard"] = "soft",
+        task_inference_kwargs: dict[str, Any] | None = None,
+        prior_kwargs: dict[str, Any] | None = None,
+        check_finite: bool = True,
+        _init_setup_model: bool = True,
+    ) -> None:
+        arguments = dict(
+            learning_rate=learning_rate,
+            buffer_size=buffer_size,
+            learning_starts=learning_starts,
+            batch_size=batch_size,
+            tau=tau,
+            gamma=gamma,
+            train_freq=train_freq,
+            gradient_steps=gradient_steps,
+            n_steps=n_steps,
+            ent_coef=ent_coef,
+            target_update_interval=target_update_interval,
+            target_entropy=target_entropy,
+            top_quantiles_to_drop_per_net=top_quantiles_to_drop_per_net,
+            sde_sample_freq=sde_sample_freq,
+            stats_window_size=stats_window_size,
+        )
+        env, policy_kwargs, replay_buffer_class, replay_buffer_kwargs = self._init_melts(
+            policy,
+            env,
+            arguments,
+            policy_kwargs,
+            replay_buffer_class,
+            replay_buffer_kwargs,
+            optimize_memory_usage,
+            context_size,
+            latent_dim,
+            prior,
+            kl_assignment,
+            task_inference_kwargs,
+            prior_kwargs,
+            check_finite,
+            wrap=_init_setup_model,
+        )
+        super().__init__(
+            policy=policy,
+            env=env,  # type: ignore[arg-type]
+            action_noise=action_noise,
+            replay_buffer_class=replay_buffer_class,
+            replay_buffer_kwargs=replay_buffer_kwargs,
+            optimize_memory_usage=False,
+            use_sde=use_sde,
+            use_sde_at_warmup=use_sde_at_warmup,
+            tensorboard_log=tensorboard_log,
+            policy_kwargs=policy_kwargs,
+            verbose=verbose,
+            seed=seed,
+            device=device,
+            _init_setup_model=_init_setup_model,
+            **arguments,
+        )
