@@ -20,7 +20,7 @@ import sys
 from concurrent.futures import ThreadPoolExecutor
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from learning import ROOT, interval, run_one  # noqa: E402  (benchmarks/ is not a package)
+from learning import ROOT, interval, run_one
 
 PAIRS = ("melts_tqc_dpmm", "tqc", "melts_crossq_dpmm", "crossq")
 

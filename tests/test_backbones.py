@@ -19,27 +19,12 @@ from stable_baselines3.sac.policies import SACPolicy
 import melts_envs  # noqa: F401  (registers the ids)
 from sb3_melts import CrossQMelts, MeltsFeaturesExtractor, SACMelts, TQCMelts
 from sb3_melts.common.wrappers import ContextObservation
-from sb3_melts.melts.algorithm import MeltsAlgorithm
+
+from melts_tiny import TINY, tiny
 
 ALGOS = [SACMelts, TQCMelts, CrossQMelts]
 BACKBONES = {SACMelts: (SAC, SACPolicy), TQCMelts: (TQC, TQCPolicy), CrossQMelts: (CrossQ, CrossQPolicy)}
-TINY = dict(
-    learning_starts=60,
-    train_freq=40,
-    gradient_steps=4,
-    batch_size=32,
-    buffer_size=1000,
-    context_size=4,
-    latent_dim=3,
-    task_inference_kwargs=dict(batch_size=32, ratio=0.5, encoder_hidden_dim=16),
-    seed=0,
-    device="cpu",
-)
-
-
-def tiny(cls: type[MeltsAlgorithm], env: object = "MeltsPoint-v0", **kwargs: object) -> MeltsAlgorithm:
-    arch = dict(net_arch=dict(pi=[16], qf=[16])) if cls is CrossQMelts else dict(net_arch=[16, 16])
-    return cls("MlpPolicy", env, **{**TINY, "policy_kwargs": arch, **kwargs})
+RATIO = TINY["task_inference_kwargs"]["ratio"]
 
 
 def _observations(n: int = 12) -> np.ndarray:
@@ -54,7 +39,7 @@ def _observations(n: int = 12) -> np.ndarray:
 
 @pytest.mark.parametrize("cls", ALGOS)
 def test_learn_logs_both_parts_and_the_policy_is_the_backbones(cls) -> None:
-    model = tiny(cls).learn(200)
+    model = tiny(cls=cls).learn(200)
     values = model.logger.name_to_value
     for key in ("train/recon_state", "train/kl", "train/z_std", "train/actor_loss", "train/critic_loss"):
         assert key in values and np.isfinite(values[key]), key
@@ -64,12 +49,12 @@ def test_learn_logs_both_parts_and_the_policy_is_the_backbones(cls) -> None:
     assert extractors and all(e.latents is model.policy.latents for e in extractors)
     # one encoder: the extractors hold no parameters, so no target copy of it exists anywhere
     assert all(not list(e.parameters()) for e in extractors)
-    assert model.task_learner.n_steps == int(model._n_updates * 0.5) or cls is CrossQMelts
+    assert model.task_learner.n_steps == int(model._n_updates * RATIO) or cls is CrossQMelts
 
 
 @pytest.mark.parametrize("cls", ALGOS)
 def test_plain_predict_loop_equals_evaluate_policy(cls) -> None:
-    model = tiny(cls).learn(120)
+    model = tiny(cls=cls).learn(120)
     env = DummyVecEnv([lambda: Monitor(ContextObservation(gym.make("MeltsPoint-v0"), 4))])
     env.seed(5)
     obs = env.reset()
@@ -88,7 +73,7 @@ def test_plain_predict_loop_equals_evaluate_policy(cls) -> None:
 
 @pytest.mark.parametrize("cls", ALGOS)
 def test_save_load_identity(cls, tmp_path) -> None:
-    model = tiny(cls).learn(160)
+    model = tiny(cls=cls).learn(160)
     observations = _observations()
     before, _ = model.predict(observations, deterministic=True)
     model.save(tmp_path / "model.zip")
@@ -107,7 +92,7 @@ def test_save_load_identity(cls, tmp_path) -> None:
 @pytest.mark.parametrize("cls", ALGOS)
 def test_vec_env_and_tensorboard(cls, tmp_path) -> None:
     pytest.importorskip("tensorboard")
-    model = tiny(cls, make_vec_env("MeltsPoint-v0", n_envs=2, seed=0), train_freq=20, tensorboard_log=str(tmp_path))
+    model = tiny(make_vec_env("MeltsPoint-v0", n_envs=2, seed=0), cls=cls, train_freq=20, tensorboard_log=str(tmp_path))
     model.learn(120)
     assert model.n_envs == 2 and model.replay_buffer.size() == 60
     assert any(p.name.startswith(f"{cls.__name__}_") for p in tmp_path.iterdir())
@@ -117,7 +102,7 @@ def test_vec_env_and_tensorboard(cls, tmp_path) -> None:
 @pytest.mark.parametrize("next_context, windows_per_sample", [("shifted", 1), ("exact", 2), ("same", 1)])
 def test_one_latent_pass_per_batch_for_every_network(cls, next_context, windows_per_sample) -> None:
     """The backbone's update reads z and z' of a batch from one GRU call, never from its extractors."""
-    model = tiny(cls, task_inference_kwargs={**TINY["task_inference_kwargs"], "next_context": next_context}).learn(100)
+    model = tiny(cls=cls, task_inference=dict(next_context=next_context)).learn(100)
     gru_calls, encoded_by_extractors = [], []
     model.task_inference.context_encoder.gru.register_forward_hook(lambda m, i, o: gru_calls.append(i[0].shape[0]))
     forward = MeltsFeaturesExtractor.forward

@@ -18,24 +18,7 @@ from sb3_melts.melts.presets import CPU_SIZED, REFERENCE, merge
 from sb3_melts.task_inference.encoders import ContextEncoder
 from sb3_melts.task_inference.numpy_encoder import NumpyEncoderStream, NumpyTaskEncoder
 
-TINY = dict(
-    learning_starts=60,
-    train_freq=40,
-    gradient_steps=4,
-    batch_size=32,
-    buffer_size=1000,
-    context_size=4,
-    latent_dim=3,
-    policy_kwargs=dict(net_arch=[16, 16]),
-    seed=0,
-    device="cpu",
-)
-
-
-def tiny(env: object = "MeltsPoint-v0", task_inference: dict | None = None, **kwargs: object) -> SACMelts:
-    task_inference_kwargs = {"batch_size": 32, "ratio": 0.5, "encoder_hidden_dim": 16, **(task_inference or {})}
-    return SACMelts("MlpPolicy", env, **{**TINY, "task_inference_kwargs": task_inference_kwargs, **kwargs})
-
+from melts_tiny import TINY, tiny
 
 # ---------------------------------------------------------------------------------------------- one acting interface
 class MeanPoolEncoder(nn.Module):

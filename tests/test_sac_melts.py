@@ -9,7 +9,6 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.env_checker import check_env
 from stable_baselines3.common.env_util import make_vec_env
-from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
@@ -17,27 +16,7 @@ import melts_envs  # noqa: F401  (registers the ids)
 from sb3_melts import MeltsPolicy, SACMelts
 from sb3_melts.common.wrappers import ContextObservation
 
-TINY = dict(
-    learning_starts=60,
-    train_freq=40,
-    gradient_steps=8,
-    batch_size=32,
-    buffer_size=1000,
-    context_size=4,
-    latent_dim=3,
-    task_inference_kwargs=dict(batch_size=32, ratio=0.25, encoder_hidden_dim=16),
-    policy_kwargs=dict(net_arch=[16, 16]),
-    seed=0,
-    device="cpu",
-)
-
-
-def tiny(env="MeltsPoint-v0", task_inference=None, **kwargs) -> SACMelts:
-    """A tiny SACMelts; ``task_inference`` updates TINY's task_inference_kwargs."""
-    kwargs = {**TINY, **kwargs}
-    kwargs["task_inference_kwargs"] = {**TINY["task_inference_kwargs"], **(task_inference or {})}
-    return SACMelts("MlpPolicy", env, **kwargs)
-
+from melts_tiny import TINY, tiny
 
 class NoTaskEnv(gym.Env):
     """A plain continuous env whose info has no task: MELTS still runs (the task is only for diagnostics)."""
@@ -87,23 +66,12 @@ def test_wrapper_passes_check_env() -> None:
     check_env(ContextObservation(gym.make("MeltsPoint-v0"), 3))
 
 
-def test_predict_loop_equals_evaluate_policy() -> None:
+def test_the_window_changes_the_action() -> None:
+    """The same s with another window gives another action (the plain predict loop is checked per backbone in
+    test_backbones.py)."""
     model = tiny().learn(150)
     env = DummyVecEnv([lambda: Monitor(ContextObservation(gym.make("MeltsPoint-v0"), 4))])
     env.seed(5)
-    obs = env.reset()
-    loop_actions = []
-    for _ in range(50):  # one episode
-        action, _ = model.predict(obs, deterministic=True)
-        loop_actions.append(action.copy())
-        obs, _, dones, _ = env.step(action)
-    assert dones[0]
-    seen = []
-    env.seed(5)
-    record = lambda loc, _: seen.append(loc["actions"].copy())  # noqa: E731
-    evaluate_policy(model, env, n_eval_episodes=1, deterministic=True, callback=record)
-    np.testing.assert_array_equal(np.concatenate(loop_actions), np.concatenate(seen))
-    # the window matters: the same s with another window gives another action
     obs = env.reset()
     for _ in range(5):
         obs, *_ = env.step(model.predict(obs, deterministic=True)[0])

@@ -11,25 +11,7 @@ import melts_envs  # noqa: F401  (registers the ids)
 from sb3_melts import SACMelts
 from sb3_melts.common.latent_buffer import LatentReplayView
 
-SMALL = dict(
-    learning_starts=60,
-    train_freq=40,
-    gradient_steps=8,
-    batch_size=32,
-    buffer_size=1000,
-    context_size=4,
-    latent_dim=3,
-    policy_kwargs=dict(net_arch=[16, 16]),
-    seed=0,
-    device="cpu",
-)
-TASK_INFERENCE = dict(batch_size=32, ratio=0.25, encoder_hidden_dim=16)
-
-
-def small(task_inference: dict | None = None, **kwargs) -> SACMelts:
-    kwargs = {**SMALL, **kwargs, "task_inference_kwargs": {**TASK_INFERENCE, **(task_inference or {})}}
-    return SACMelts("MlpPolicy", "MeltsPoint-v0", **kwargs)
-
+from melts_tiny import tiny
 
 def hand_written_sac_update(model: SACMelts, gradient_steps: int, batch_size: int) -> None:
     """
@@ -96,7 +78,7 @@ def _sac_state(model: SACMelts) -> dict[str, th.Tensor]:
     ],
 )
 def test_sac_step_is_the_hand_written_update_bit_for_bit(options) -> None:
-    models = [small(**options).learn(200) for _ in range(2)]
+    models = [tiny(**options).learn(200) for _ in range(2)]
     for model in models:
         model.task_learner.ratio = 0.0  # the SAC part of train() alone
         model.replay_buffer.seed(7)
@@ -114,7 +96,7 @@ def test_sac_step_is_the_hand_written_update_bit_for_bit(options) -> None:
 @pytest.mark.parametrize("next_context", ["shifted", "exact", "same"])
 def test_n_step_returns_reach_the_backbone_update(next_context, monkeypatch) -> None:
     gamma, n = 0.9, 3
-    model = small(dict(sac_context="mean", next_context=next_context), gamma=gamma, n_steps=n)
+    model = tiny(task_inference=dict(sac_context="mean", next_context=next_context), gamma=gamma, n_steps=n)
     seen = []
     sample = LatentReplayView.sample
     monkeypatch.setattr(LatentReplayView, "sample", lambda self, *a, **k: seen.append(sample(self, *a, **k)) or seen[-1])

@@ -14,7 +14,6 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import is_wrapped
 from stable_baselines3.common.noise import ActionNoise
-from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, RolloutReturn, TrainFreq
 from stable_baselines3.common.vec_env import VecEnv
 
@@ -64,8 +63,9 @@ class MeltsAlgorithm(SavingMixin):
     :class:`~sb3_melts.task_inference.learner.TaskInferenceLearner`), a prior refit when one is due, then the
     backbone's own ``train()`` on batches whose observations are ``[s, z]`` (:meth:`train_backbone`).
 
-    Mixed in before the backbone class (``class SACMelts(MeltsAlgorithm, SAC)``); the subclass's ``__init__`` calls
-    :meth:`_init_melts` first, then the backbone's ``__init__`` with what it returns.
+    Mixed in before the backbone class (``class SACMelts(MeltsAlgorithm, SAC)``); the subclass's ``__init__`` lists the
+    backbone's arguments and the MELTS ones and calls the backbone's ``__init__`` with what :meth:`_init_melts` makes
+    of them.
     """
 
     policy: MeltsPolicyMixin
@@ -73,30 +73,21 @@ class MeltsAlgorithm(SavingMixin):
     #: net_arch of the actor and critics when ``policy_kwargs`` sets none (None: the backbone policy's own default)
     default_net_arch: list[int] | None = None
 
-    def _init_melts(
-        self,
-        policy: str | type[BasePolicy],
-        env: GymEnv | str | None,
-        backbone_arguments: dict[str, Any],
-        policy_kwargs: dict[str, Any] | None,
-        replay_buffer_class: type[ReplayBuffer] | None,
-        replay_buffer_kwargs: dict[str, Any] | None,
-        optimize_memory_usage: bool,
-        context_size: int,
-        latent_dim: int,
-        prior: str,
-        kl_assignment: str,
-        task_inference_kwargs: dict[str, Any] | None,
-        prior_kwargs: dict[str, Any] | None,
-        check_finite: bool,
-        wrap: bool,
-    ) -> tuple[GymEnv | None, dict[str, Any], type[ReplayBuffer], dict[str, Any]]:
+    def _init_melts(self, arguments: dict[str, Any]) -> dict[str, Any]:
         """
         Check every argument (ValueError naming it, before anything is built) and prepare the backbone's.
 
-        :param wrap: add the ContextObservation wrapper to ``env`` (``load`` passes an env it has wrapped)
-        :return: the env, ``policy_kwargs``, ``replay_buffer_class`` and ``replay_buffer_kwargs`` for the backbone
+        :param arguments: every argument of the subclass's ``__init__`` by name (its ``locals()``)
+        :return: the keyword arguments of the backbone's ``__init__``: the MELTS ones taken out, ``env`` wrapped in
+            ContextObservation (unless ``load`` builds the model: it passes an env it has wrapped), and
+            ``policy_kwargs``, ``replay_buffer_class`` and ``replay_buffer_kwargs`` completed
         """
+        backbone = {k: v for k, v in arguments.items() if k not in ("self", "__class__")}
+        context_size, latent_dim = backbone.pop("context_size"), backbone.pop("latent_dim")
+        prior, kl_assignment = backbone.pop("prior"), backbone.pop("kl_assignment")
+        task_inference_kwargs, prior_kwargs = backbone.pop("task_inference_kwargs"), backbone.pop("prior_kwargs")
+        check_finite = backbone.pop("check_finite")
+        policy, env, wrap = backbone["policy"], backbone["env"], backbone["_init_setup_model"]
         self.context_size = check_int("context_size", context_size)
         self.latent_dim = check_int("latent_dim", latent_dim)
         self.prior_name = check_choice("prior", prior, PRIOR_NAMES)
@@ -105,15 +96,15 @@ class MeltsAlgorithm(SavingMixin):
         prior_settings = settings_from_kwargs(PriorSettings, "prior_kwargs", prior_kwargs)
         if prior_settings.dpmm_kwargs and prior != "dpmm":
             raise ValueError("prior_kwargs['dpmm_kwargs'] were given but prior='gauss' has no DPMM; use prior='dpmm'")
-        check_backbone_arguments(backbone_arguments, self.context_size)
+        check_backbone_arguments(backbone, self.context_size)
         if not isinstance(check_finite, bool):
             raise ValueError(f"check_finite must be True or False, got {check_finite!r}")
-        if optimize_memory_usage:
+        if backbone["optimize_memory_usage"]:
             raise ValueError(
                 f"{type(self).__name__} does not support optimize_memory_usage=True: MeltsReplayBuffer already stores "
                 "each transition once"
             )
-        replay_buffer_class = _check_buffer_class(replay_buffer_class)
+        replay_buffer_class = _check_buffer_class(backbone["replay_buffer_class"])
         self.task_inference_kwargs = dict(task_inference_kwargs or {})
         self.prior_kwargs = dict(prior_kwargs or {})
         self.task_inference_settings: TaskInferenceSettings = settings
@@ -124,9 +115,9 @@ class MeltsAlgorithm(SavingMixin):
 
         if isinstance(policy, str) or (isinstance(policy, type) and issubclass(policy, MeltsPolicyMixin)):
             where = "in task_inference_kwargs or to the algorithm"
-            policy_kwargs = _set_once("policy_kwargs", policy_kwargs, self._policy_settings(settings), where)
+            policy_kwargs = _set_once("policy_kwargs", backbone["policy_kwargs"], self._policy_settings(settings), where)
         else:  # a backbone's stock policy: the extractor's sizes are added in _setup_model, once the spaces are known
-            policy_kwargs = dict(policy_kwargs or {})
+            policy_kwargs = dict(backbone["policy_kwargs"] or {})
             extractor = policy_kwargs.get("features_extractor_class")
             # (load() builds the model with the saved policy_kwargs restored afterwards: nothing to check then)
             if wrap and not (isinstance(extractor, type) and issubclass(extractor, MeltsFeaturesExtractor)):
@@ -136,12 +127,19 @@ class MeltsAlgorithm(SavingMixin):
                 )
         if self.default_net_arch is not None:
             policy_kwargs.setdefault("net_arch", list(self.default_net_arch))
-        n_steps, gamma = backbone_arguments["n_steps"], backbone_arguments["gamma"]
-        buffer_settings = dict(context_size=self.context_size, recency=settings.recency, n_steps=n_steps, gamma=gamma)
-        replay_buffer_kwargs = _set_once("replay_buffer_kwargs", replay_buffer_kwargs, buffer_settings, "to the algorithm")
-        if wrap:
-            env = add_context(env, self.context_size)
-        return env, policy_kwargs, replay_buffer_class, replay_buffer_kwargs
+        buffer_settings = dict(
+            context_size=self.context_size, recency=settings.recency, n_steps=backbone["n_steps"], gamma=backbone["gamma"]
+        )
+        replay_buffer_kwargs = _set_once(
+            "replay_buffer_kwargs", backbone["replay_buffer_kwargs"], buffer_settings, "to the algorithm"
+        )
+        return {
+            **backbone,
+            "env": add_context(env, self.context_size) if wrap else env,
+            "policy_kwargs": policy_kwargs,
+            "replay_buffer_class": replay_buffer_class,
+            "replay_buffer_kwargs": replay_buffer_kwargs,
+        }
 
     def _policy_settings(self, settings: TaskInferenceSettings) -> dict[str, Any]:
         model_kwargs = dict(

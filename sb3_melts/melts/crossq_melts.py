@@ -73,52 +73,5 @@ class CrossQMelts(MeltsAlgorithm, CrossQ):
         check_finite: bool = True,
         _init_setup_model: bool = True,
     ) -> None:
-        arguments = dict(
-            learning_rate=learning_rate,
-            buffer_size=buffer_size,
-            learning_starts=learning_starts,
-            batch_size=batch_size,
-            gamma=gamma,
-            train_freq=train_freq,
-            gradient_steps=gradient_steps,
-            n_steps=n_steps,
-            ent_coef=ent_coef,
-            target_entropy=target_entropy,
-            policy_delay=policy_delay,
-            sde_sample_freq=sde_sample_freq,
-            stats_window_size=stats_window_size,
-        )
-        env, policy_kwargs, replay_buffer_class, replay_buffer_kwargs = self._init_melts(
-            policy,
-            env,
-            arguments,
-            policy_kwargs,
-            replay_buffer_class,
-            replay_buffer_kwargs,
-            optimize_memory_usage,
-            context_size,
-            latent_dim,
-            prior,
-            kl_assignment,
-            task_inference_kwargs,
-            prior_kwargs,
-            check_finite,
-            wrap=_init_setup_model,
-        )
-        super().__init__(
-            policy=policy,
-            env=env,  # type: ignore[arg-type]
-            action_noise=action_noise,
-            replay_buffer_class=replay_buffer_class,
-            replay_buffer_kwargs=replay_buffer_kwargs,
-            optimize_memory_usage=False,
-            use_sde=use_sde,
-            use_sde_at_warmup=use_sde_at_warmup,
-            tensorboard_log=tensorboard_log,
-            policy_kwargs=policy_kwargs,
-            verbose=verbose,
-            seed=seed,
-            device=device,
-            _init_setup_model=_init_setup_model,
-            **arguments,
-        )
+        # every argument by name: the MELTS ones are checked and taken out, the backbone gets the rest
+        super().__init__(**self._init_melts(dict(locals())))
