@@ -103,7 +103,8 @@ RUN_WITHOUT = textwrap.dedent("""
         env.step(env.action_space.sample())
     from sb3_melts import SACMelts
     model = SACMelts("MlpPolicy", "MeltsCheetah8-v0", learning_starts=8, train_freq=8, gradient_steps=1, batch_size=8,
-                     buffer_size=100, task_inference_batch_size=8, context_size=2, latent_dim=2, encoder_hidden_dim=8,
+                     buffer_size=100, context_size=2, latent_dim=2,
+                     task_inference_kwargs=dict(batch_size=8, encoder_hidden_dim=8),
                      policy_kwargs=dict(net_arch=[8]), seed=0, device="cpu")
     model.learn(16)
     loaded = [m for m in BLOCKED if m in sys.modules and m not in AT_START]

@@ -108,6 +108,14 @@ def test_resume_after_sigkill(tmp_path):
     assert os.path.exists(os.path.join(run_dir, "progress.1.csv"))  # the first leg's training log is kept
 
 
+def _optimizer_states(model) -> dict:
+    """SB3's optimizers and the task-inference learner's two (kept in its state, 'task_learner')."""
+    params = model.get_parameters()
+    states = {k: v for k, v in params.items() if "optimizer" in k}
+    states.update({f"task_learner.{k}": v for k, v in params["task_learner"].items() if "optimizer" in k})
+    return states
+
+
 def test_checkpoint_round_trip_restores_rng_optimizers_and_prior(tmp_path):
     """In-process: a SACMelts-DPMM checkpoint restores weights, optimizers, prior, buffer, counters and RNGs."""
     from sb3_melts import SACMelts
@@ -140,7 +148,7 @@ def test_checkpoint_round_trip_restores_rng_optimizers_and_prior(tmp_path):
     expected_python = random.random()
     random.setstate(expected_rng["python"])
     params = {k: v.clone() for k, v in model.policy.state_dict().items()}
-    optimizers = {k: v for k, v in model.get_parameters().items() if "optimizer" in k}
+    optimizers = _optimizer_states(model)
     prior_state = model.prior.state_dict()
 
     np.random.seed(999)
@@ -151,7 +159,7 @@ def test_checkpoint_round_trip_restores_rng_optimizers_and_prior(tmp_path):
     assert loaded.replay_buffer.pos == model.replay_buffer.pos == 300
     for key, value in loaded.policy.state_dict().items():
         th.testing.assert_close(value, params[key])
-    loaded_optimizers = {k: v for k, v in loaded.get_parameters().items() if "optimizer" in k}
+    loaded_optimizers = _optimizer_states(loaded)
     assert set(loaded_optimizers) == set(optimizers) and len(optimizers) >= 3
     for key, state in optimizers.items():
         for pid, slot in state["state"].items():
