@@ -4,11 +4,14 @@ One reference-shaped epoch, scaled down with the reference's ratios (per 16,000 
 and 128 task-inference steps of 4,096), for SACMelts (REFERENCE preset, and CPU_SIZED) and for SB3 SAC at the same
 net size and batch doing the same env steps and SAC steps. Prints and writes ``benchmarks/results/throughput.md``:
 the time split (collection, task-inference steps, DPMM fits, SAC steps) with shares, the cost of one SAC step
-against SB3's plus the no-grad GRU pass over the windows of s and s', the collection cost per env step, and the
-FLOP count and GFLOP/s of one task-inference step.
+against SB3's plus the no-grad GRU pass over the windows of s and s' (and against the five passes of an extractor
+that would infer z at every call), the collection cost per env step, the FLOP count and GFLOP/s of one
+task-inference step, and TQCMelts / CrossQMelts against plain TQC / CrossQ (collection and one gradient step).
+Timed sections use the process's CPU time by default (``--clock wall`` for wall time), so that the other jobs on
+shared cores do not count; the split of ``train()`` in the epoch table is ``SACMelts.timings`` (wall time).
 
     python benchmarks/throughput.py            # 1/16 of an epoch: 1,000 env steps, 128 SAC steps, 8 task-inference steps
-    python benchmarks/throughput.py --scale 32 --threads 2
+    python benchmarks/throughput.py --scale 32 --threads 1
 """
 
 from __future__ import annotations
@@ -33,6 +36,9 @@ from sb3_melts.task_inference.model import TaskInferenceModel
 from stable_baselines3 import SAC
 
 ENV_ID = "MeltsCheetah8-v0"
+#: the clock of every timed section: CPU time of this process by default (one torch thread: the time the work itself
+#: took, unaffected by the other jobs that hold the shared cores meanwhile), wall time with --clock wall
+CLOCK = time.process_time
 RESULTS = Path(__file__).parent / "results" / "throughput.md"
 
 
@@ -42,9 +48,9 @@ def timed_train(model: Any) -> dict[str, float]:
     original = model.train
 
     def train(gradient_steps: int, batch_size: int) -> None:
-        start = time.perf_counter()
+        start = CLOCK()
         original(gradient_steps=gradient_steps, batch_size=batch_size)
-        record["train"] += time.perf_counter() - start
+        record["train"] += CLOCK() - start
         record["calls"] += 1
 
     model.train = train
@@ -55,9 +61,9 @@ def collection_time(model: Any, steps: int) -> float:
     """Seconds per env step of learn() with no gradient steps: predict, env step, buffer add, callbacks."""
     gradient_steps = model.gradient_steps
     model.gradient_steps = 0
-    start = time.perf_counter()
+    start = CLOCK()
     model.learn(steps, reset_num_timesteps=False)
-    elapsed = time.perf_counter() - start
+    elapsed = CLOCK() - start
     model.gradient_steps = gradient_steps
     return elapsed / steps
 
@@ -67,9 +73,9 @@ def epoch(model: Any, env_steps: int) -> dict[str, float]:
     record = timed_train(model)
     if hasattr(model, "timings"):
         model.timings.clear()
-    start = time.perf_counter()
+    start = CLOCK()
     model.learn(env_steps, reset_num_timesteps=False)
-    total = time.perf_counter() - start
+    total = CLOCK() - start
     out = {"total": total, "train": record["train"], "collection": total - record["train"]}
     if hasattr(model, "timings"):
         out.update(model.timings)
@@ -85,9 +91,9 @@ def gru_pass_time(model: SACMelts, batch: int, repeats: int = 5) -> float:
     with th.no_grad():
         ti.encode(x, mask)
         for _ in range(repeats):
-            start = time.perf_counter()
+            start = CLOCK()
             ti.encode(x, mask)
-            times.append(time.perf_counter() - start)
+            times.append(CLOCK() - start)
     return statistics.median(times)
 
 
@@ -104,10 +110,10 @@ def per_call_extractor_time(model: SACMelts, batch: int, repeats: int = 5) -> fl
     with th.no_grad():
         ti.encode(x, mask)
         for _ in range(repeats):
-            start = time.perf_counter()
+            start = CLOCK()
             for _ in range(5):
                 ti.encode(x, mask)
-            times.append(time.perf_counter() - start)
+            times.append(CLOCK() - start)
     return statistics.median(times)
 
 
@@ -146,12 +152,12 @@ def backbone_ratios(preset: dict[str, Any], common: dict[str, Any], env_steps: i
             coll_plain.append(collection_time(plain, env_steps))
         batch = kwargs["batch_size"]
         for _ in range(3):
-            start = time.perf_counter()
+            start = CLOCK()
             melts.train_backbone(16, batch)
-            step_melts.append((time.perf_counter() - start) / 16)
-            start = time.perf_counter()
+            step_melts.append((CLOCK() - start) / 16)
+            start = CLOCK()
             plain.train(gradient_steps=16, batch_size=batch)
-            step_plain.append((time.perf_counter() - start) / 16)
+            step_plain.append((CLOCK() - start) / 16)
         out[name] = dict(
             coll_melts=min(coll_melts), coll_plain=min(coll_plain), step_melts=min(step_melts), step_plain=min(step_plain)
         )
@@ -181,10 +187,10 @@ def acting_latent_time(model: SACMelts, steps: int = 2000) -> tuple[float, float
             latents.numpy_acting_max_batch = 0 if mode == "torch" else default
             with latents.streaming(1) if mode == "stream" else contextlib.nullcontext():
                 latents.acting_input(tensors[0])
-                start = time.perf_counter()
+                start = CLOCK()
                 for o in tensors:
                     latents.acting_input(o)
-                out.append((time.perf_counter() - start) / len(tensors))
+                out.append((CLOCK() - start) / len(tensors))
     latents.numpy_acting_max_batch = default
     return out[0], out[1], out[2]
 
@@ -226,10 +232,10 @@ def task_inference_flops(ti: TaskInferenceModel, batch: int, n_w: int, length: i
 def matmul_gflops(n: int = 1024, repeats: int = 5) -> float:
     a, b = th.randn(n, n), th.randn(n, n)
     a @ b
-    start = time.perf_counter()
+    start = CLOCK()
     for _ in range(repeats):
         a @ b
-    return 2 * n**3 * repeats / (time.perf_counter() - start) / 1e9
+    return 2 * n**3 * repeats / (CLOCK() - start) / 1e9
 
 
 def main() -> None:
@@ -241,7 +247,12 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-write", action="store_true")
     parser.add_argument("--no-backbones", action="store_true", help="skip TQCMelts / CrossQMelts against TQC / CrossQ")
+    parser.add_argument(
+        "--clock", choices=("cpu", "wall"), default="cpu", help="CPU time of the process (needs --threads 1) or wall"
+    )
     args = parser.parse_args()
+    global CLOCK
+    CLOCK = time.process_time if args.clock == "cpu" else time.perf_counter
     th.set_num_threads(args.threads)
 
     env_steps = 16_000 // args.scale
@@ -276,13 +287,13 @@ def main() -> None:
         steps_melts, steps_sb3, grus, contexts, five = [], [], [], [], []
         for _ in range(3):
             melts.timings.clear()
-            start = time.perf_counter()
+            start = CLOCK()
             melts.train_backbone(32, kwargs["batch_size"])
-            steps_melts.append((time.perf_counter() - start) / 32)
+            steps_melts.append((CLOCK() - start) / 32)
             contexts.append(melts.timings["sac_context"] / 32)
-            start = time.perf_counter()
+            start = CLOCK()
             sac.train(gradient_steps=32, batch_size=kwargs["batch_size"])
-            steps_sb3.append((time.perf_counter() - start) / 32)
+            steps_sb3.append((CLOCK() - start) / 32)
             grus.append(gru_pass_time(melts, kwargs["batch_size"], repeats=3))
             five.append(per_call_extractor_time(melts, kwargs["batch_size"], repeats=3))
         gru = min(grus)
@@ -359,7 +370,8 @@ def write_results(
     lines = [
         "# Throughput: SACMelts vs SB3 SAC (same run)",
         "",
-        f"Command: `python benchmarks/throughput.py --scale {args.scale} --threads {args.threads}`  ",
+        f"Command: `python benchmarks/throughput.py --scale {args.scale} --threads {args.threads} --clock {args.clock}`  ",
+        f"Clock: {'CPU time of the process (one torch thread)' if args.clock == 'cpu' else 'wall time'}  ",
         f"Date: {datetime.datetime.now().isoformat(timespec='minutes')}  ",
         f"Machine: {platform.machine()}, {os.cpu_count()} CPU cores (shared with other jobs), torch {th.__version__}, "
         f"{args.threads} torch thread(s); fp32 matmul peak measured in the run: {peak:.0f} GFLOP/s  ",
