@@ -294,7 +294,7 @@ def test_task_inference_batch_with_row_subsample() -> None:
         candidates = episode.observations[b][episode.target_masks[b].bool()].numpy()
         for row in picked.observations[b][mask].numpy():
             assert np.isclose(candidates, row).all(axis=1).any()  # a transition of the window's own episode
-    with pytest.raises(ValueError, match="n_rows must be None or an integer >= 1"):
+    with pytest.raises(ValueError, match="n_rows must be an integer >= 1"):
         sub.sample_task_inference(4, reconstruction="episode", n_rows=0)
 
 

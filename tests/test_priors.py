@@ -61,7 +61,7 @@ def test_bad_shapes_and_names():
     with pytest.raises(ValueError, match="kl_assignment"):
         make_prior("gauss", 2, kl_assignment="medium")
     for bad in (2.5, "2", True):
-        with pytest.raises(ValueError, match=rf"latent_dim must be an int >= 1, got {bad!r}"):
+        with pytest.raises(ValueError, match=rf"latent_dim must be an integer >= 1, got {bad!r}"):
             GaussianPrior(bad)
 
 

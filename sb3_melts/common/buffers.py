@@ -10,6 +10,7 @@ from gymnasium import spaces
 from stable_baselines3.common.buffers import BaseBuffer, ReplayBuffer
 from stable_baselines3.common.vec_env import VecNormalize
 
+from sb3_melts.checks import check_choice, check_float, check_int, check_optional_int
 from sb3_melts.common.recency import Recency, RecencyWeights
 from sb3_melts.common.wrappers import ContextLayout
 from sb3_melts.task_inference.learner import TaskInferenceBatch
@@ -100,10 +101,8 @@ class MeltsReplayBuffer(ReplayBuffer):
         n_steps: int = 1,
         gamma: float = 0.99,
     ) -> None:
-        if isinstance(n_steps, bool) or not isinstance(n_steps, (int, np.integer)) or n_steps < 1:
-            raise ValueError(f"n_steps must be an integer >= 1, got {n_steps!r}")
-        if not 0.0 <= gamma <= 1.0:
-            raise ValueError(f"gamma must be in [0, 1], got {gamma!r}")
+        n_steps = check_int("n_steps", n_steps)
+        gamma = check_float("gamma", gamma, minimum=0.0, maximum=1.0)
         if optimize_memory_usage:
             raise ValueError(
                 "MeltsReplayBuffer does not support optimize_memory_usage=True: it already stores each transition once "
@@ -385,10 +384,8 @@ class MeltsReplayBuffer(ReplayBuffer):
             for a fraction of the decoder work. ``None``: every transition (the reference)
         :return: the samples
         """
-        if n_rows is not None and (isinstance(n_rows, bool) or not isinstance(n_rows, (int, np.integer)) or n_rows < 1):
-            raise ValueError(f"n_rows must be None or an integer >= 1, got {n_rows!r}")
-        if reconstruction not in RECONSTRUCTIONS:
-            raise ValueError(f"reconstruction must be one of {RECONSTRUCTIONS}, got {reconstruction!r}")
+        n_rows = check_optional_int("n_rows", n_rows)
+        check_choice("reconstruction", reconstruction, RECONSTRUCTIONS)
         batch_inds, env_inds = self.sample_recency_points(batch_size)
         rows17, valid17 = self._context(batch_inds, env_inds, self.context_size + 1)
         o, a = self.layout.obs_dim, self.action_dim

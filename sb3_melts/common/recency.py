@@ -6,6 +6,8 @@ from typing import Literal, get_args
 
 import numpy as np
 
+from sb3_melts.checks import check_choice, check_float
+
 Recency = Literal["linear", "paper", "uniform"]
 RECENCY_MODES: tuple[str, ...] = get_args(Recency)
 
@@ -24,11 +26,10 @@ class RecencyWeights:
     """
 
     def __init__(self, mode: Recency = "linear", weights: tuple[float, float] = (0.9, 0.1)) -> None:
-        if mode not in RECENCY_MODES:
-            raise ValueError(f"recency must be one of {RECENCY_MODES}, got {mode!r}")
-        newest, oldest = (float(w) for w in weights)
-        if not (newest > 0 and oldest > 0):
+        check_choice("recency", mode, RECENCY_MODES)
+        if len(weights) != 2:
             raise ValueError(f"recency_weights must be two positive numbers (newest, oldest), got {weights}")
+        newest, oldest = (check_float("recency_weights", w, minimum=0.0, exclusive_minimum=True) for w in weights)
         self.mode = mode
         self.weights = (newest, oldest)
 

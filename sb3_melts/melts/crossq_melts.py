@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any, ClassVar, Literal
+from typing import Any, ClassVar
 
 import torch as th
 from sb3_contrib import CrossQ
@@ -12,6 +12,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 
 from sb3_melts.melts.algorithm import MeltsAlgorithm
+from sb3_melts.task_inference.priors import KLAssignment, PriorName
 from sb3_melts.melts.policies import MeltsCrossQPolicy
 from sb3_melts.melts.sac_melts import MELTS_PARAMETERS_DOC
 
@@ -66,8 +67,8 @@ class CrossQMelts(MeltsAlgorithm, CrossQ):
         device: th.device | str = "auto",
         context_size: int = 16,
         latent_dim: int = 8,
-        prior: Literal["gauss", "dpmm"] = "gauss",
-        kl_assignment: Literal["soft", "hard"] = "soft",
+        prior: PriorName = "gauss",
+        kl_assignment: KLAssignment = "soft",
         task_inference_kwargs: dict[str, Any] | None = None,
         prior_kwargs: dict[str, Any] | None = None,
         check_finite: bool = True,

@@ -12,14 +12,17 @@ Two priors share one interface, so the algorithm never branches on which one it 
 
 from __future__ import annotations
 
-import numbers
-from typing import Any, Literal
+from typing import Any, Literal, get_args
 
 import numpy as np
 import torch as th
 
-KL_ASSIGNMENTS = ("soft", "hard")
-PRIOR_NAMES = ("gauss", "dpmm")
+from sb3_melts.checks import check_choice, check_int
+
+PriorName = Literal["gauss", "dpmm"]
+KLAssignment = Literal["soft", "hard"]
+PRIOR_NAMES: tuple[str, ...] = get_args(PriorName)
+KL_ASSIGNMENTS: tuple[str, ...] = get_args(KLAssignment)
 
 
 def kl_standard_normal(mu: th.Tensor, logvar: th.Tensor) -> th.Tensor:
@@ -73,9 +76,7 @@ class GaussianPrior:
     name = "gauss"
 
     def __init__(self, latent_dim: int) -> None:
-        if isinstance(latent_dim, bool) or not isinstance(latent_dim, numbers.Integral) or latent_dim < 1:
-            raise ValueError(f"latent_dim must be an int >= 1, got {latent_dim!r}")
-        self.latent_dim = int(latent_dim)
+        self.latent_dim = check_int("latent_dim", latent_dim)
 
     @property
     def fitted(self) -> bool:
@@ -144,13 +145,12 @@ class DPMMPrior(GaussianPrior):
     def __init__(
         self,
         latent_dim: int,
-        kl_assignment: Literal["soft", "hard"] = "soft",
+        kl_assignment: KLAssignment = "soft",
         dpmm_kwargs: dict[str, Any] | None = None,
         seed: int | None = None,
     ) -> None:
         super().__init__(latent_dim)
-        if kl_assignment not in KL_ASSIGNMENTS:
-            raise ValueError(f"kl_assignment must be one of {KL_ASSIGNMENTS}, got {kl_assignment!r}")
+        check_choice("kl_assignment", kl_assignment, KL_ASSIGNMENTS)
         from sb3_melts.dpmm import DPMM
 
         self.kl_assignment = kl_assignment
@@ -244,8 +244,7 @@ class DPMMPrior(GaussianPrior):
 
     def load_state_dict(self, state: dict[str, Any]) -> DPMMPrior:
         super().load_state_dict(state)
-        if state["kl_assignment"] not in KL_ASSIGNMENTS:
-            raise ValueError(f"kl_assignment must be one of {KL_ASSIGNMENTS}, got {state['kl_assignment']!r}")
+        check_choice("kl_assignment", state["kl_assignment"], KL_ASSIGNMENTS)
         self.kl_assignment = state["kl_assignment"]
         self._fitted = bool(state["fitted"])
         self.n_fits = int(state["n_fits"])
@@ -257,7 +256,7 @@ class DPMMPrior(GaussianPrior):
 def make_prior(
     name: str,
     latent_dim: int,
-    kl_assignment: Literal["soft", "hard"] = "soft",
+    kl_assignment: KLAssignment = "soft",
     dpmm_kwargs: dict[str, Any] | None = None,
     seed: int | None = None,
 ) -> GaussianPrior:
@@ -271,8 +270,7 @@ def make_prior(
     :param seed: seed of the DPMM's random draws
     :return: the prior
     """
-    if kl_assignment not in KL_ASSIGNMENTS:
-        raise ValueError(f"kl_assignment must be one of {KL_ASSIGNMENTS}, got {kl_assignment!r}")
+    check_choice("kl_assignment", kl_assignment, KL_ASSIGNMENTS)
     if name == "gauss":
         if dpmm_kwargs:
             raise ValueError("dpmm_kwargs were given but prior='gauss' has no DPMM; use prior='dpmm'")
