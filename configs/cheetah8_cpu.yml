@@ -16,6 +16,8 @@ hyperparams:
   ent_coef: auto
   train_freq: 2
   gradient_steps: 1
-  encoder_hidden_dim: 64
-  reconstruction: episode
-  reconstruction_rows: 17
+  # merged key by key into the preset's (the other task-inference settings stay cpu_sized's)
+  task_inference_kwargs:
+    encoder_hidden_dim: 64
+    reconstruction: episode
+    reconstruction_rows: 17
