@@ -101,6 +101,16 @@ def test_steps_train_both_halves_and_bump_the_weights_version() -> None:
     assert learner.train(0, lambda: _batch()) == {}
 
 
+def test_a_diverged_encoder_stops_training_with_the_step() -> None:
+    model = _model()
+    learner = TaskInferenceLearner(model, GaussianPrior(LATENT), lr=1e-2)
+    learner.train(2, lambda: _batch(seed=2))
+    with th.no_grad():
+        next(model.parameters()).fill_(float("nan"))
+    with pytest.raises(ValueError, match=r"The task-inference loss is nan after task-inference step 3: the encoder"):
+        learner.train(1, lambda: _batch(seed=2))
+
+
 def test_a_step_lowers_the_loss_on_a_fixed_batch() -> None:
     learner = TaskInferenceLearner(_model(), GaussianPrior(LATENT), lr=1e-2)
     data = _batch(seed=3)

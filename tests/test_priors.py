@@ -74,10 +74,13 @@ def test_kl_rejects_latents_that_would_broadcast_silently():
             prior.kl(mu, th.zeros(4, 1))
     with pytest.raises(ValueError, match=r"z must have the shape of mu \(4, 2\), got \(1, 2\)"):
         fitted.kl(mu, th.zeros(4, 2), z=th.zeros(1, 2))
+    # a non-finite latent gives its own row a NaN KL (no check here: it would read z back to the host every step);
+    # the next refit names it
+    bad = th.tensor([[0.0, float("nan")], [0.0, 0.0], [float("inf"), 0.0], [0.0, 0.0]])
+    kl = fitted.kl(mu, th.zeros(4, 2), z=bad)
+    assert th.isnan(kl).tolist() == [True, False, True, False]
     with pytest.raises(ValueError, match=r"The latents contain NaN or infinity \(2 values\); the encoder has diverged"):
-        fitted.kl(mu, th.zeros(4, 2), z=th.tensor([[0.0, float("nan")], [0.0, 0.0], [float("inf"), 0.0], [0.0, 0.0]]))
-    with pytest.raises(ValueError, match="encoder has diverged"):
-        DPMMPrior(2).fit(np.full((10, 2), np.nan))
+        DPMMPrior(2).fit(bad.numpy())
 
 
 class _FittedMixture:
@@ -90,6 +93,11 @@ class _FittedMixture:
 
     def predict_proba(self, z):
         return np.tile([0.25, 0.75], (len(z), 1))
+
+    def local_step_params(self):
+        # the same responsibilities (0.25, 0.75) for every point, as the torch path computes them
+        zeros = np.zeros((2, 2))
+        return {"center": np.zeros(2), "scale": np.ones(2), "bias": np.log([0.25, 0.75]), "linear": zeros, "quadratic": zeros}
 
     def predict(self, z):
         return np.ones(len(z), dtype=int)
@@ -132,3 +140,71 @@ def test_dpmm_prior_fits_refits_and_round_trips():
     np.testing.assert_array_equal(restored.assign(z), prior.assign(z))
     with pytest.raises(ValueError, match="'dpmm' prior state into a 'gauss' prior"):
         GaussianPrior(2).load_state_dict(prior.state_dict())
+
+
+def _three_clusters(seed: int = 0) -> np.ndarray:
+    # off the origin and of unequal spreads, so that the data-dependent prior's centre and scale matter
+    rng = np.random.default_rng(seed)
+    return np.concatenate(
+        [
+            rng.normal((4.0, -2.0, 1.0), 0.3, (200, 3)),
+            rng.normal((6.0, 1.0, 0.0), 0.5, (200, 3)),
+            rng.normal(5.0, 0.2, (200, 3)),
+        ]
+    )
+
+
+@pytest.mark.parametrize("assignment", ["soft", "hard"])
+@pytest.mark.parametrize(
+    "dpmm_kwargs", [{}, {"prior_mean": "data", "ecov_mat": "covdata"}, {"prior_mean": "zero", "ecov_mat": "eye"}]
+)
+def test_dpmm_kl_in_torch_equals_the_numpy_responsibilities(assignment, dpmm_kwargs):
+    """The KL computes the DPMM's responsibilities in torch; they are predict_proba's, the KL the same as with them."""
+    prior = DPMMPrior(3, kl_assignment=assignment, dpmm_kwargs=dpmm_kwargs, seed=0).fit(_three_clusters())
+    assert prior.n_components >= 2
+    gen = th.Generator().manual_seed(1)
+    z = th.as_tensor(_three_clusters(seed=1)[::7], dtype=th.float32) + 0.5 * th.randn(86, 3, generator=gen)
+    mu, logvar = z + 0.1 * th.randn(86, 3, generator=gen), th.randn(86, 3, generator=gen) - 2.0
+    # the previous path: numpy responsibilities of the DPMM itself, then the same KL matrix
+    resp = th.as_tensor(prior.dpmm.predict_proba(z.numpy()), dtype=th.float32)
+    means, variances = (th.as_tensor(a, dtype=th.float32) for a in (prior.dpmm.means_, prior.dpmm.covariances_))
+    kl_all = kl_diag_gaussians(mu, logvar, means, variances)
+    expected = kl_all.gather(1, resp.argmax(1, keepdim=True)).squeeze(1) if assignment == "hard" else (resp * kl_all).sum(1)
+    got = prior.kl(mu, logvar, z=z)
+    assert got.dtype == th.float32 and got.shape == (86,)
+    th.testing.assert_close(got, expected, rtol=1e-6, atol=1e-6)
+    th.testing.assert_close(
+        prior._torch_responsibilities(z, prior._fitted_tensors(z.device)), resp.double(), rtol=0, atol=1e-6
+    )
+
+
+@pytest.mark.parametrize("assignment", ["soft", "hard"])
+def test_dpmm_kl_stays_on_the_latents_device(assignment, monkeypatch):
+    """No host round trip in the KL: no numpy conversion, no DPMM call; differentiable in mu and logvar only."""
+    prior = DPMMPrior(3, kl_assignment=assignment, seed=0).fit(_three_clusters())
+    z = th.as_tensor(_three_clusters(seed=2)[::10], dtype=th.float32).requires_grad_(True)
+    mu = z.detach().clone().requires_grad_(True)
+    logvar = th.full_like(mu, -2.0).requires_grad_(True)
+    prior.kl(mu, logvar, z=z)  # the fitted parameters reach the device once per fit, before the checks below
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("the KL went through numpy")
+
+    monkeypatch.setattr(th.Tensor, "numpy", refuse)
+    monkeypatch.setattr(th.Tensor, "cpu", refuse)
+    monkeypatch.setattr(th.Tensor, "tolist", refuse)
+    monkeypatch.setattr(th.Tensor, "item", refuse)
+    monkeypatch.setattr(type(prior.dpmm), "predict_proba", refuse)
+    monkeypatch.setattr(type(prior.dpmm), "local_step_params", refuse)
+    kl = prior.kl(mu, logvar, z=z)
+    assert isinstance(kl, th.Tensor) and kl.device == mu.device and kl.requires_grad
+    kl.sum().backward()
+    assert mu.grad is not None and logvar.grad is not None and z.grad is None  # responsibilities are constants
+    monkeypatch.undo()
+    # on the meta device (shapes, no data: nothing can be read back) the KL runs and stays there
+    prior._tensors = {k: v.to("meta") for k, v in prior._tensors.items()}
+    meta = prior.kl(mu.detach().to("meta"), logvar.detach().to("meta"), z=z.detach().to("meta"))
+    assert meta.device.type == "meta" and meta.shape == (z.shape[0],)
+    # a refit replaces the device copies
+    prior.fit(_three_clusters(seed=3))
+    assert prior._tensors == {}

@@ -173,14 +173,25 @@ def expected_loglik(X: np.ndarray, post: Posterior, X2: np.ndarray | None = None
         diagonal variances v_n, ``X ** 2 + v``, which makes this E_q(x_n)[E_q[log N(x_n | mu_k, lambda_k)]]
     :return: shape (N, K)
     """
-    D = X.shape[1]
     if X2 is None:
         X2 = X * X
+    const, prec, pm = loglik_coefficients(post)
+    return const[None, :] - 0.5 * (X2 @ prec.T) + X @ pm.T
+
+
+def loglik_coefficients(post: Posterior) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """
+    :func:`expected_loglik` as a quadratic in the point: ``const_k - 0.5 * x2 @ prec_k + x @ pm_k``.
+
+    :param post: posterior
+    :return: ``const`` (K,), ``prec`` = E[lambda] (K, D) and ``pm`` = E[lambda] * m (K, D)
+    """
+    D = post.m.shape[1]
     elog_lam = digamma(post.nu / 2.0)[:, None] + LOG_2 - np.log(post.beta)  # (K, D)
     prec = post.nu[:, None] / post.beta  # E[lambda], (K, D)
     pm = prec * post.m
     const = -0.5 * D * LOG_2PI + 0.5 * elog_lam.sum(1) - 0.5 * (pm * post.m).sum(1) - 0.5 * D / post.kappa
-    return const[None, :] - 0.5 * (X2 @ prec.T) + X @ pm.T
+    return const, prec, pm
 
 
 def log_normalizer(nu: np.ndarray, beta: np.ndarray, kappa: np.ndarray) -> np.ndarray:

@@ -14,7 +14,15 @@ from sklearn.utils._param_validation import Interval, StrOptions
 from sklearn.utils.validation import check_is_fitted, validate_data
 
 from sb3_melts.dpmm import persistence
-from sb3_melts.dpmm.elbo import LOG_2PI, elbo_terms, expected_weights, local_step, make_prior
+from sb3_melts.dpmm.elbo import (
+    LOG_2PI,
+    elbo_terms,
+    expected_log_pi,
+    expected_weights,
+    local_step,
+    loglik_coefficients,
+    make_prior,
+)
 from sb3_melts.dpmm.memo import MemoState, state_X2
 from sb3_melts.dpmm.birth import BirthSettings, try_birth
 from sb3_melts.dpmm.moves import delete_moves, merge_moves, sort_move
@@ -417,6 +425,21 @@ class DPMM(ClusterMixin, DensityMixin, BaseEstimator):
         :return: shape (n_samples,), ints in [0, n_components_)
         """
         return np.argmax(self.predict_proba(X, X_var), axis=1).astype(np.int64)
+
+    def local_step_params(self) -> dict[str, np.ndarray]:
+        """
+        What :meth:`predict_proba` computes the responsibilities from, for callers that compute them elsewhere (in
+        torch, on the latents' device): with ``xs = (x - center) / scale``, the log-responsibilities of a point are
+        ``bias + xs @ linear.T - 0.5 * (xs ** 2) @ quadratic.T`` up to a constant per point (then a softmax over the
+        components).
+
+        :return: float64 arrays ``center``, ``scale`` (n_features,), ``bias`` (n_components_,), ``linear`` and
+            ``quadratic`` (n_components_, n_features)
+        """
+        check_is_fitted(self)
+        const, prec, pm = loglik_coefficients(self._post)
+        bias = const + expected_log_pi(self._post.eta1, self._post.eta0)
+        return {"center": self._center.copy(), "scale": self._scale.copy(), "bias": bias, "linear": pm, "quadratic": prec}
 
     def score_samples(self, X: Any) -> np.ndarray:
         """

@@ -114,7 +114,16 @@ class TaskInferenceLearner:
             return {}
         # kept as tensors and read once: an .item() per statistic and step would stall a GPU every step
         means = th.stack([th.stack(values).float().mean() for values in stats.values()]).cpu().numpy()
-        return {key: float(value) for key, value in zip(stats, means, strict=True)}
+        out = {key: float(value) for key, value in zip(stats, means, strict=True)}
+        if not np.isfinite(out["task_inference_loss"]):
+            # read here, where the statistics reach the host anyway: a diverged encoder would otherwise go on
+            # training every network on NaN latents, and save() would write them
+            raise ValueError(
+                f"The task-inference loss is {out['task_inference_loss']} after task-inference step {self.n_steps}: "
+                "the encoder or the decoders have diverged (NaN or infinite weights); lower the task-inference "
+                "learning rates or the reconstruction targets' scale"
+            )
+        return out
 
     def step(self, batch: TaskInferenceBatch) -> dict[str, th.Tensor]:
         """

@@ -133,8 +133,9 @@ class DPMMPrior(GaussianPrior):
 
     :param latent_dim: dimension of z
     :param kl_assignment: ``"soft"``: KL_n = sum_k r_nk KL(q_n || N(m_k, diag s_k^2)) (eq. 29);
-        ``"hard"``: the KL to the most likely cluster (eq. 28). Responsibilities r_nk are computed by the DPMM on the
-        sampled latents (as the reference does) and held constant.
+        ``"hard"``: the KL to the most likely cluster (eq. 28). Responsibilities r_nk are those of the DPMM on the
+        sampled latents (as the reference does), computed in torch on the latents' device from the fitted parameters
+        (the DPMM itself fits in numpy), and held constant.
     :param dpmm_kwargs: keyword arguments of :class:`sb3_melts.dpmm.DPMM` (its defaults: MELTS's schedule with a
         data-dependent prior; ``sb3_melts.dpmm.MELTS_BNPY_PRIOR`` is the authors' prior)
     :param seed: ``random_state`` of the DPMM when ``dpmm_kwargs`` does not set one
@@ -161,6 +162,8 @@ class DPMMPrior(GaussianPrior):
         self.dpmm._validate_params()  # a bad setting fails here, not at the first refit (scikit-learn checks in fit)
         self._fitted = False
         self.n_fits = 0
+        # the fitted parameters as tensors on the latents' device, made once per fit (not per KL call)
+        self._tensors: dict[str, th.Tensor] = {}
 
     @property
     def fitted(self) -> bool:
@@ -190,6 +193,7 @@ class DPMMPrior(GaussianPrior):
         if z_np.ndim != 2 or z_np.shape[1] != self.latent_dim:
             raise ValueError(f"Expected latents of shape (N, {self.latent_dim}), got {z_np.shape}")
         self.dpmm.fit(z_np, X_var=None if z_var is None else _to_numpy(z_var))
+        self._tensors = {}
         self._fitted = True
         self.n_fits += 1
         return self
@@ -224,13 +228,31 @@ class DPMMPrior(GaussianPrior):
         self._check_latents(mu, logvar, z)
         if not self._fitted:
             return kl_standard_normal(mu, logvar)
-        resp = th.as_tensor(self.responsibilities(mu if z is None else z), dtype=mu.dtype, device=mu.device)
-        means = th.as_tensor(self.dpmm.means_, dtype=mu.dtype, device=mu.device)
-        variances = th.as_tensor(self.dpmm.covariances_, dtype=mu.dtype, device=mu.device)
-        kl_all = kl_diag_gaussians(mu, logvar, means, variances)  # (B, K)
+        params = self._fitted_tensors(mu.device)
+        resp = self._torch_responsibilities(mu if z is None else z, params).to(mu.dtype)
+        kl_all = kl_diag_gaussians(mu, logvar, params["means"].to(mu.dtype), params["variances"].to(mu.dtype))  # (B, K)
         if self.kl_assignment == "hard":
             return kl_all.gather(1, resp.argmax(dim=1, keepdim=True)).squeeze(1)
         return (resp * kl_all).sum(dim=1)
+
+    def _fitted_tensors(self, device: th.device) -> dict[str, th.Tensor]:
+        """The fitted DPMM's parameters in float64 on ``device``, copied from the host once per fit and device."""
+        cached = self._tensors.get("means")
+        if cached is None or cached.device != device:
+            arrays = {**self.dpmm.local_step_params(), "means": self.dpmm.means_, "variances": self.dpmm.covariances_}
+            self._tensors = {key: th.as_tensor(value, dtype=th.float64, device=device) for key, value in arrays.items()}
+        return self._tensors
+
+    @staticmethod
+    def _torch_responsibilities(z: th.Tensor, params: dict[str, th.Tensor]) -> th.Tensor:
+        """
+        :meth:`responsibilities` in torch on z's device, in float64 like the DPMM's own (no copy to the host: a GPU
+        keeps the whole task-inference step); constants, so z is detached. A non-finite z gives NaN rows here; the
+        next refit of the prior names it.
+        """
+        xs = (z.detach().to(th.float64) - params["center"]) / params["scale"]
+        log_resp = params["bias"] + xs @ params["linear"].T - 0.5 * (xs * xs) @ params["quadratic"].T
+        return th.softmax(log_resp, dim=1)
 
     def state_dict(self) -> dict[str, Any]:
         return {
@@ -250,6 +272,7 @@ class DPMMPrior(GaussianPrior):
         self.n_fits = int(state["n_fits"])
         if self._fitted:
             self.dpmm.load_state_dict(state["dpmm"])
+        self._tensors = {}
         return self
 
 
