@@ -103,7 +103,7 @@ def test_baselines_set_aside_melts_only_kwargs():
         (["--algo", "sac", "-params", "policy:MlpPolicyy"], "Unknown policy for sac .* Did you mean 'MlpPolicy'"),
         (["--algo", "sac", "-params", "action_noise:normal"], "'action_noise' must be ActionNoise | None, got str"),
         # values the model's own checks refuse, through one dry construction
-        (["-params", "learning_rate:-1.0"], "Bad hyperparameters for --algo melts_dpmm .SACMelts.: Invalid learning rate"),
+        (["-params", "learning_rate:-1.0"], "Bad hyperparameters for --algo melts_dpmm .SACMelts.: learning_rate must be"),
         (["-params", "context_size:0"], "Bad hyperparameters .*context_size must be an integer >= 1, got 0"),
         (["--algo", "sac", "-params", "policy:CnnPolicy"], "Bad hyperparameters for --algo sac .SAC.: You should use NatureC"),
         # an env that is no task suite
@@ -177,7 +177,7 @@ def test_bad_resume_directories(tmp_path, capsys):
     ("argv", "expected"),
     [
         (["--algo", "sac", "--env", "MeltsCheeta8-v0"], "Unknown env id 'MeltsCheeta8-v0'. Did you mean 'MeltsCheetah8-v0'"),
-        (["-params", "learning_rate:-1.0"], "Invalid learning rate: -1.0"),
+        (["-params", "learning_rate:-1.0"], "learning_rate must be a finite number > 0, got -1.0"),
         (["-params", "context_size:0"], "context_size must be an integer >= 1, got 0"),
     ],
 )
