@@ -26,7 +26,7 @@ from typing import Any
 import yaml
 
 from sb3_melts.cli.experiment import ALGO_SPECS, algo_class
-from sb3_melts.melts.presets import CPU_SIZED
+from sb3_melts.melts.presets import CPU_SIZED, merge
 
 #: the wrapper a MELTS model's envs need, as rl-zoo3's ``env_wrapper`` entry names it
 CONTEXT_WRAPPER = "sb3_melts.common.wrappers.ContextObservation"
@@ -53,25 +53,27 @@ def _entry(kwargs: dict[str, Any], n_timesteps: int) -> dict[str, Any]:
 _HYPERPARAMS: dict[str, dict[str, Any]] = {
     "default": _entry(dict(CPU_SIZED), 100_000),
     "MeltsPoint-v0": _entry(
-        {
-            **CPU_SIZED,
-            "context_size": 8,
-            "latent_dim": 4,
-            "encoder_hidden_dim": 64,
-            "buffer_size": 100_000,
-            "learning_starts": 1000,
-            "batch_size": 128,
-            "train_freq": (500, "step"),
-            "gradient_steps": 250,
-            "task_inference_batch_size": 256,
-            "task_inference_ratio": 2.0,
-            "reconstruction": "episode",
-            "next_context": "exact",
-            "prior_fit_start": 4000,
-            "prior_fit_interval": 2000,
-            "prior_fit_n_latents": 2048,
-            "policy_kwargs": {"net_arch": [128, 128]},
-        },
+        merge(
+            CPU_SIZED,
+            {
+                "context_size": 8,
+                "latent_dim": 4,
+                "buffer_size": 100_000,
+                "learning_starts": 1000,
+                "batch_size": 128,
+                "train_freq": (500, "step"),
+                "gradient_steps": 250,
+                "task_inference_kwargs": {
+                    "encoder_hidden_dim": 64,
+                    "batch_size": 256,
+                    "ratio": 2.0,
+                    "reconstruction": "episode",
+                    "next_context": "exact",
+                },
+                "prior_kwargs": {"fit_start": 4000, "fit_interval": 2000, "fit_n_latents": 2048},
+                "policy_kwargs": {"net_arch": [128, 128]},
+            },
+        ),
         20_000,
     ),
 }
@@ -113,7 +115,20 @@ def convert_sacmelts_params(params: dict[str, Any]) -> dict[str, Any]:
     """A trial's sampled values -> constructor kwargs (rl-zoo3's ``HYPERPARAMS_CONVERTER``, used to reload a trial)."""
     from rl_zoo3.hyperparams_opt import convert_offpolicy_params
 
-    return convert_offpolicy_params(params)
+    params = dict(params)
+    # the MELTS values go to their group (task_inference_kwargs) before rl-zoo3 converts SAC's
+    task_inference = {key: params.pop(name) for name, key in _TRIAL_TASK_INFERENCE.items() if name in params}
+    latent_dim = params.pop("latent_dim", None)
+    kwargs = convert_offpolicy_params(params)
+    if latent_dim is not None:
+        kwargs["latent_dim"] = latent_dim
+    if task_inference:
+        kwargs["task_inference_kwargs"] = task_inference
+    return kwargs
+
+
+#: the sampler's task-inference values -> their keys in ``task_inference_kwargs``
+_TRIAL_TASK_INFERENCE = {"kl_weight": "kl_weight", "task_inference_lr": "lr", "task_inference_ratio": "ratio"}
 
 
 def register() -> None:

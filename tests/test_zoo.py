@@ -10,15 +10,15 @@ import pytest
 import yaml
 
 from sb3_melts import zoo
-from sb3_melts.melts.presets import CPU_SIZED
+from sb3_melts.melts.presets import CPU_SIZED, merge
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 NEEDS_ZOO = "rl-zoo3 is the optional extra sb3-melts[zoo] (pip install 'sb3-melts[zoo]')"
 # rl-zoo3's -params values are Python expressions (rl-zoo3 evaluates them)
 ZOO_TINY = [
-    *("learning_starts:100", "train_freq:50", "gradient_steps:5", "buffer_size:2000", "batch_size:32"),
-    *("task_inference_batch_size:32", "task_inference_ratio:0.5", "reconstruction:'window'", "latent_dim:2"),
-    *("encoder_hidden_dim:16", "prior_fit_start:100", "prior_fit_interval:100", "prior_fit_n_latents:32"),
+    *("learning_starts:100", "train_freq:50", "gradient_steps:5", "buffer_size:2000", "batch_size:32", "latent_dim:2"),
+    "task_inference_kwargs:dict(batch_size=32, ratio=0.5, reconstruction='window', encoder_hidden_dim=16)",
+    "prior_kwargs:dict(fit_start=100, fit_interval=100, fit_n_latents=32)",
     "policy_kwargs:dict(net_arch=[16])",
 ]
 ZOO_RUN = ["--algo", "sacmelts", "--env", "MeltsPoint-v0", "-n", "200", "--seed", "1", "--env-kwargs", "n_train:4", "n_test:2"]
@@ -27,9 +27,10 @@ TRAIN_TINY = [
     *("--env-kwargs", "n_train:4", "n_test:2"),
 ]
 MELTS_TINY = [
-    *("learning_starts:100", "train_freq:50", "gradient_steps:5", "task_inference_batch_size:32", "reconstruction:window"),
-    *("prior_fit_start:100", "prior_fit_interval:100", "prior_fit_n_latents:32", "context_size:4", "latent_dim:2"),
-    *("encoder_hidden_dim:16", "policy_kwargs:dict(net_arch=[16])"),
+    *("learning_starts:100", "train_freq:50", "gradient_steps:5", "context_size:4", "latent_dim:2"),
+    "task_inference_kwargs:dict(batch_size=32, reconstruction='window', encoder_hidden_dim=16)",
+    "prior_kwargs:dict(fit_start=100, fit_interval=100, fit_n_latents=32)",
+    "policy_kwargs:dict(net_arch=[16])",
 ]
 
 
@@ -56,7 +57,8 @@ def test_hyperparameter_file_follows_the_presets_and_configs(monkeypatch, capsys
     assert set(dumped) == {"default", "MeltsPoint-v0"}
     with open(os.path.join(ROOT, "configs", "point_cpu.yml")) as file:
         point = yaml.safe_load(file)
-    for env, expected, steps in (("default", CPU_SIZED, 100_000), ("MeltsPoint-v0", point["hyperparams"], 20_000)):
+    point_kwargs = merge(CPU_SIZED, point["hyperparams"])  # train.py merges a config's groups the same way
+    for env, expected, steps in (("default", CPU_SIZED, 100_000), ("MeltsPoint-v0", point_kwargs, 20_000)):
         entry = dumped[env]
         for key, value in expected.items():
             assert entry[key] == (list(value) if isinstance(value, tuple) else value), (env, key)
@@ -87,7 +89,8 @@ def test_sampler_gives_kwargs_sacmelts_accepts():
         assert kwargs["policy_kwargs"]["net_arch"] in ([64, 64], [256, 256], [400, 300])
         seen.add(kwargs["latent_dim"])
         model = SACMelts("MlpPolicy", "MeltsPoint-v0", context_size=4, buffer_size=100, device="cpu", **kwargs)
-        assert model.gamma == kwargs["gamma"] and model.kl_weight == kwargs["kl_weight"]
+        assert model.gamma == kwargs["gamma"]
+        assert model.task_inference_settings.kl_weight == kwargs["task_inference_kwargs"]["kl_weight"]
     assert len(seen) > 1  # the latent size is searched
 
 
