@@ -8,7 +8,7 @@ against SB3's plus the no-grad GRU pass over the windows of s and s' (and agains
 that would infer z at every call), the collection cost per env step, the FLOP count and GFLOP/s of one
 task-inference step, and TQCMelts / CrossQMelts against plain TQC / CrossQ (collection and one gradient step).
 Timed sections use the process's CPU time by default (``--clock wall`` for wall time), so that the other jobs on
-shared cores do not count; the split of ``train()`` in the epoch table is ``SACMelts.timings`` (wall time).
+shared cores do not count; the split of ``train()`` in the epoch table is ``SACMelts.timings``, on the same clock.
 
     python benchmarks/throughput.py            # 1/16 of an epoch: 1,000 env steps, 128 SAC steps, 8 task-inference steps
     python benchmarks/throughput.py --scale 32 --threads 1
@@ -31,6 +31,7 @@ import torch as th
 
 import melts_envs  # noqa: F401
 from sb3_melts import SACMelts
+from sb3_melts.melts.algorithm import MeltsAlgorithm
 from sb3_melts.melts.presets import CPU_SIZED, REFERENCE
 from sb3_melts.task_inference.model import TaskInferenceModel
 from stable_baselines3 import SAC
@@ -43,7 +44,7 @@ RESULTS = Path(__file__).parent / "results" / "throughput.md"
 
 
 def timed_train(model: Any) -> dict[str, float]:
-    """Wrap model.train to accumulate its wall time."""
+    """Wrap model.train to accumulate its time (CLOCK)."""
     record = {"train": 0.0, "calls": 0}
     original = model.train
 
@@ -253,6 +254,7 @@ def main() -> None:
     args = parser.parse_args()
     global CLOCK
     CLOCK = time.process_time if args.clock == "cpu" else time.perf_counter
+    MeltsAlgorithm.timing_clock = staticmethod(CLOCK)  # the split of train() (SACMelts.timings) on the same clock
     th.set_num_threads(args.threads)
 
     env_steps = 16_000 // args.scale

@@ -26,11 +26,15 @@ class LatentReplayView:
 
     :param buffer: the replay buffer
     :param latents: z and z' of a batch (for instance ``TaskLatents.sac_latents`` on its context rows)
+    :param clock: the clock of :attr:`latent_seconds`
     """
 
-    def __init__(self, buffer: MeltsReplayBuffer, latents: LatentFunction) -> None:
+    def __init__(
+        self, buffer: MeltsReplayBuffer, latents: LatentFunction, clock: Callable[[], float] = time.perf_counter
+    ) -> None:
         self.buffer = buffer
         self.latents = latents
+        self.clock = clock
         #: seconds spent computing latents, for the algorithm's timings
         self.latent_seconds = 0.0
 
@@ -41,9 +45,9 @@ class LatentReplayView:
         :return: the batch, with z concatenated to s and z' to s'
         """
         data = self.buffer.sample(batch_size, env=env)
-        start = time.perf_counter()
+        start = self.clock()
         z, next_z = self.latents(data)
-        self.latent_seconds += time.perf_counter() - start
+        self.latent_seconds += self.clock() - start
         return ReplayBufferSamples(
             observations=th.cat([data.observations, z], dim=1),
             actions=data.actions,

@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 import warnings
 from collections import defaultdict
+from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -72,6 +73,9 @@ class MeltsAlgorithm(SavingMixin):
     replay_buffer: MeltsReplayBuffer
     #: net_arch of the actor and critics when ``policy_kwargs`` sets none (None: the backbone policy's own default)
     default_net_arch: list[int] | None = None
+    #: the clock of :attr:`timings` (seconds; wall time). ``benchmarks/throughput.py`` sets ``time.process_time``, so
+    #: that the split of ``train()`` leaves out the other jobs on shared cores as its other timings do
+    timing_clock: Callable[[], float] = staticmethod(time.perf_counter)
 
     def _init_melts(self, arguments: dict[str, Any]) -> dict[str, Any]:
         """
@@ -337,16 +341,16 @@ class MeltsAlgorithm(SavingMixin):
         learner = self.task_learner
         n_task_inference = learner.steps_due(gradient_steps)
         if n_task_inference > 0:
-            start = time.perf_counter()
+            start = self.timing_clock()
             stats = learner.train(n_task_inference, self._task_inference_batch)
-            self.timings["task_inference"] += time.perf_counter() - start
+            self.timings["task_inference"] += self.timing_clock() - start
             for key, value in stats.items():
                 self.logger.record(f"train/{key}", value)  # type: ignore[attr-defined]
             self.logger.record("train/task_inference_steps", learner.n_steps, exclude="tensorboard")  # type: ignore[attr-defined]
         if learner.fit_due(self.num_timesteps):  # type: ignore[attr-defined]
-            start = time.perf_counter()
+            start = self.timing_clock()
             fit = learner.fit_prior(self.num_timesteps)  # type: ignore[attr-defined]
-            self.timings["prior_fit"] += time.perf_counter() - start
+            self.timings["prior_fit"] += self.timing_clock() - start
             logger = self.logger  # type: ignore[attr-defined]
             logger.record("train/n_clusters", fit.n_components)
             logger.record("train/cluster_weight_max", float(fit.weights[0]))
@@ -372,15 +376,15 @@ class MeltsAlgorithm(SavingMixin):
         :param gradient_steps: number of gradient steps
         :param batch_size: batch size
         """
-        start = time.perf_counter()
+        start = self.timing_clock()
         buffer = self.replay_buffer
-        view = LatentReplayView(buffer, self._sac_latents)
+        view = LatentReplayView(buffer, self._sac_latents, clock=self.timing_clock)
         self.replay_buffer = view  # type: ignore[assignment]
         try:
             super().train(gradient_steps, batch_size)  # type: ignore[misc]
         finally:
             self.replay_buffer = buffer
-        self.timings["sac"] += time.perf_counter() - start
+        self.timings["sac"] += self.timing_clock() - start
         self.timings["sac_context"] += view.latent_seconds
 
     def _sac_latents(self, data: MeltsReplayBufferSamples) -> tuple[th.Tensor, th.Tensor]:
