@@ -22,6 +22,8 @@ import pytest
 import torch as th
 from gymnasium import spaces
 from sklearn.exceptions import NotFittedError
+from stable_baselines3 import HerReplayBuffer
+from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
@@ -82,10 +84,9 @@ TINY = dict(
     gradient_steps=1,
     batch_size=8,
     buffer_size=200,
-    task_inference_batch_size=8,
     context_size=2,
     latent_dim=2,
-    encoder_hidden_dim=8,
+    task_inference_kwargs=dict(batch_size=8, encoder_hidden_dim=8),
     policy_kwargs=dict(net_arch=[8]),
     seed=0,
     device="cpu",
@@ -94,6 +95,23 @@ TINY = dict(
 
 def tiny(env: Any = "MeltsPoint-v0", **kwargs: Any) -> SACMelts:
     return SACMelts("MlpPolicy", env, **{**TINY, **kwargs})
+
+
+def inference(**settings: Any) -> dict[str, Any]:
+    """:return: TINY's ``task_inference_kwargs`` with ``settings`` changed"""
+    return dict(task_inference_kwargs={**TINY["task_inference_kwargs"], **settings})
+
+
+def described(kwargs: dict[str, Any]) -> str:
+    """:return: ``kwargs`` as a row name, TINY's own ``task_inference_kwargs`` entries left out"""
+    own = TINY["task_inference_kwargs"]
+    parts = []
+    for key, value in kwargs.items():
+        if key == "task_inference_kwargs" and isinstance(value, dict):
+            parts += [f"{key}[{k!r}]={v!r}" for k, v in value.items() if k not in own or own[k] != v]
+        else:
+            parts.append(f"{key}={value!r}")
+    return ", ".join(parts)
 
 
 @functools.cache
@@ -109,6 +127,25 @@ class DictObsEnv(gym.Env):
 class ImageObsEnv(gym.Env):
     observation_space = spaces.Box(0, 255, (16, 16, 3), np.uint8)
     action_space = spaces.Box(-1, 1, (1,), np.float32)
+
+
+class NanAt(gym.Wrapper):
+    """The env's own transitions, but the ``step``-th returns a NaN reward or an infinite observation value."""
+
+    def __init__(self, env: gym.Env, step: int, what: str) -> None:
+        super().__init__(env)
+        self.bad_step, self.what, self.t = step, what, 0
+
+    def step(self, action: Any) -> Any:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self.t += 1
+        if self.t == self.bad_step:
+            if self.what == "reward":
+                reward = NAN
+            else:
+                obs = np.array(obs, copy=True)
+                obs[-1] = INF
+        return obs, reward, terminated, truncated, info
 
 
 class CliExit(Exception):
@@ -310,25 +347,50 @@ def _(tmp: Path) -> None:
 
 # ----------------------------------------------------------------------------------------------------- SACMelts API
 A = "SACMelts API"
+TI, PK = "task_inference_kwargs", "prior_kwargs"
 for kwargs, match in [
-    (dict(context_size=0), "context_size must be an integer >= 1"),
-    (dict(latent_dim=0), "latent_dim must be an integer >= 1"),
-    (dict(prior="gmm"), "prior must be one of"),
-    (dict(kl_assignment="medium"), "kl_assignment must be one of"),
-    (dict(reconstruction="future"), "reconstruction must be one of"),
-    (dict(sac_context="mode"), "sac_context must be one of"),
-    (dict(next_context="again"), "next_context must be one of"),
-    (dict(recency="exp"), "recency must be one of"),
-    (dict(task_inference_ratio=-1), "task_inference_ratio must be >= 0"),
-    (dict(kl_weight=-1.0), "kl_weight must be >= 0"),
-    (dict(dpmm_kwargs=dict(gamma0=1.0)), "dpmm_kwargs were given"),
-    (dict(optimize_memory_usage=True), "optimize_memory_usage"),
-    (dict(policy_kwargs=dict(latent_dim=5)), "Pass latent_dim to SACMelts directly"),
-    (dict(reconstruction_rows=0), "reconstruction_rows must be an integer >= 1"),
-    (dict(decode_chunk_rows=0), "decode_chunk_rows must be an integer >= 1"),
-    (dict(reconstruction="window", reconstruction_rows=8), "reconstruction_rows .* needs reconstruction='episode'"),
+    (dict(context_size=0), "context_size must be an integer >= 1, got 0"),
+    (dict(latent_dim=0), "latent_dim must be an integer >= 1, got 0"),
+    (dict(prior="gmm"), r"prior must be one of \('gauss', 'dpmm'\), got 'gmm'"),
+    (dict(kl_assignment="medium"), r"kl_assignment must be one of \('soft', 'hard'\)"),
+    (dict(check_finite="yes"), "check_finite must be True or False, got 'yes'"),
+    (dict(optimize_memory_usage=True), "SACMelts does not support optimize_memory_usage=True"),
+    (dict(policy_kwargs=dict(latent_dim=5)), f"Pass latent_dim in {TI} or to the algorithm, not in policy_kwargs"),
+    (dict(replay_buffer_kwargs=dict(context_size=7)), "Pass context_size to the algorithm, not in replay_buffer_kwargs"),
+    # the backbone's own arguments, which SB3 takes as given
+    (dict(batch_size=0), "batch_size must be an integer >= 1, got 0"),
+    (dict(gamma=5), "gamma must be a finite number >= 0 and <= 1, got 5"),
+    (dict(learning_rate=-1.0), "learning_rate must be a finite number > 0, got -1.0"),
+    (dict(tau=0.0), "tau must be a finite number > 0 and <= 1, got 0.0"),
+    (dict(buffer_size=2), r"buffer_size must be larger than context_size=2 \(a window needs its rows stored\), got 2"),
+    (dict(train_freq=(0.5, "step")), r"train_freq\[0\] must be an integer >= 1, got 0.5"),
+    (dict(ent_coef="auto_x"), "ent_coef must be a positive number, 'auto' or 'auto_<positive number>', got 'auto_x'"),
+    # task_inference_kwargs: each key a TaskInferenceSettings field, checked before anything is built
+    (dict(task_inference_kwargs=[1]), rf"{TI} must be a dict, got \[1\]"),
+    (inference(kl_wieght=1.0), rf"{TI} has no setting 'kl_wieght'\. Did you mean 'kl_weight'\?"),
+    (inference(reconstruction="future"), rf"{TI}\['reconstruction'\] must be one of \('episode', 'window'\)"),
+    (inference(sac_context="mode"), rf"{TI}\['sac_context'\] must be one of \('sample', 'mean'\)"),
+    (inference(next_context="again"), rf"{TI}\['next_context'\] must be one of \('shifted', 'exact', 'same'\)"),
+    (inference(recency="exp"), rf"{TI}\['recency'\] must be one of \('linear', 'paper', 'uniform'\)"),
+    (inference(weight_init="xavier"), rf"{TI}\['weight_init'\] must be one of \('pytorch', 'reference'\)"),
+    (inference(ratio=-1), rf"{TI}\['ratio'\] must be a finite number >= 0, got -1"),
+    (inference(ratio=INF), rf"{TI}\['ratio'\] must be a finite number >= 0, got inf"),
+    (inference(kl_weight=INF), rf"{TI}\['kl_weight'\] must be a finite number >= 0, got inf"),
+    (inference(lr=0.0), rf"{TI}\['lr'\] must be a finite number > 0, got 0.0"),
+    (inference(reconstruction_rows=0), rf"{TI}\['reconstruction_rows'\] must be an integer >= 1, got 0"),
+    (inference(decode_chunk_rows=0), rf"{TI}\['decode_chunk_rows'\] must be an integer >= 1, got 0"),
+    (inference(state_decoder_arch="big"), rf"{TI}\['state_decoder_arch'\] must be None or a non-empty list"),
+    (inference(context_encoder_class=int), rf"{TI}\['context_encoder_class'\] must be a torch.nn.Module class"),
+    (inference(reconstruction="window", reconstruction_rows=8), rf"{TI}\['reconstruction_rows'\] .* needs reconstruction="),
+    # prior_kwargs: each key a PriorSettings field
+    (dict(prior_kwargs=dict(dpmm_kwargs=dict(gamma0=1))), rf"{PK}\['dpmm_kwargs'\] were given but prior='gauss' has no DPMM"),
+    (dict(prior="dpmm", prior_kwargs=dict(fit_strat=1)), rf"{PK} has no setting 'fit_strat'\. Did you mean 'fit_start'"),
+    (dict(prior="dpmm", prior_kwargs=dict(fit_n_latents=1)), rf"{PK}\['fit_n_latents'\] must be an integer >= 2, got 1"),
+    (dict(prior="dpmm", prior_kwargs=dict(dpmm_kwargs=3)), rf"{PK}\['dpmm_kwargs'\] must be a dict of DPMM arguments"),
 ]:
-    bad(A, ", ".join(f"{k}={v!r}" for k, v in kwargs.items()), functools.partial(tiny, **kwargs), ValueError, match)
+    bad(A, described(kwargs), functools.partial(tiny, **kwargs), ValueError, match)
+bad(A, "a setting at the top level that lives in task_inference_kwargs now", lambda: tiny(kl_weight=0.1), TypeError,
+    "got an unexpected keyword argument 'kl_weight'")  # fmt: skip
 bad(A, "a discrete-action env", lambda: tiny("CartPole-v1"), TypeError, "continuous 1-D Box action space")
 bad(A, "an env that is not an env", lambda: tiny(5), TypeError, "env must be an env id, a gymnasium.Env or a VecEnv, got int")
 bad(A, "VecNormalize of plain envs", lambda: tiny(VecNormalize(make_vec_env("MeltsPoint-v0", 1))), ValueError,
@@ -343,10 +405,23 @@ bad(A, "the window on only some sub-envs",
     ValueError, r"Only sub-envs \[0\] of the VecEnv have a ContextObservation")  # fmt: skip
 bad(A, "predict on a plain observation", lambda: trained().predict(np.zeros(4, np.float32)), ValueError,
     r"plain observation of size 4.*ContextObservation\(env, context_size=2\)")  # fmt: skip
+bad(A, "a NaN reward during learn", lambda: tiny(NanAt(gym.make("MeltsPoint-v0"), 15, "reward")).learn(30), ValueError,
+    r"learn\(\) stopped at step 15: env 0 returned a non-finite reward \(NaN or infinity\)\. Nothing of this")  # fmt: skip
+
+
+@case(A, "an infinite observation of the second env during learn", ValueError,
+      r"learn\(\) stopped at step 10: env 1 returned a non-finite observation")  # fmt: skip
+def _(tmp: Path) -> None:
+    envs = [lambda: gym.make("MeltsPoint-v0"), lambda: NanAt(gym.make("MeltsPoint-v0"), 5, "observation")]
+    tiny(DummyVecEnv(envs)).learn(30)
+
+
 bad(A, "predict on a vector of another size", lambda: trained().predict(np.zeros(7, np.float32)), ValueError,
     "Unexpected observation shape")  # fmt: skip
-bad(A, "a buffer that is not MELTS's", lambda: tiny(replay_buffer_class=__import__("stable_baselines3").HerReplayBuffer),
-    ValueError, "replay_buffer_class must be MeltsReplayBuffer or a subclass")  # fmt: skip
+bad(A, "HerReplayBuffer", lambda: tiny(replay_buffer_class=HerReplayBuffer), ValueError,
+    "HerReplayBuffer is not supported: it relabels goals")  # fmt: skip
+bad(A, "a buffer that is not MELTS's", lambda: tiny(replay_buffer_class=ReplayBuffer), ValueError,
+    "replay_buffer_class must be MeltsReplayBuffer or a subclass")  # fmt: skip
 bad(A, "buffer: optimize_memory_usage", lambda: buffer(3, 2, optimize_memory_usage=True), ValueError,
     "does not support optimize_memory_usage=True")  # fmt: skip
 bad(A, "buffer: unknown recency", lambda: buffer(3, 2, recency="exponential"), ValueError, "recency must be one of")
@@ -354,7 +429,7 @@ bad(A, "buffer: sampling an empty buffer", lambda: buffer(3, 2).sample(4), Value
 bad(A, "buffer: plain observations", lambda: MeltsReplayBuffer(10, spaces.Box(-1, 1, (3,)), spaces.Box(-1, 1, (2,)),
     context_size=3), ValueError, "not a ContextObservation vector")  # fmt: skip
 bad(A, "prior: unknown name", lambda: make_prior("vamp", 2), ValueError, "'gauss', 'dpmm'")
-bad(A, "prior: latent_dim 2.5", lambda: GaussianPrior(2.5), ValueError, r"latent_dim must be an int >= 1, got 2\.5")
+bad(A, "prior: latent_dim 2.5", lambda: GaussianPrior(2.5), ValueError, r"latent_dim must be an integer >= 1, got 2\.5")
 bad(A, "prior: KL of latents with NaN", lambda: make_prior("gauss", 2).kl(th.zeros(4, 2), th.zeros(4, 1)), ValueError,
     r"logvar must have the shape of mu \(4, 2\), got \(4, 1\)")  # fmt: skip
 
@@ -426,6 +501,28 @@ for argv, match in [
     (["--algo", "sac", "-params", "train_freq:(0.5,'step')"], r"exit 2: .*'train_freq' must be int \| tuple\[int, str\]"),
     (["--algo", "sac", "-params", "policy_kwargs:dict(net_arch='big')"], r"exit 2: .*'policy_kwargs\.net_arch' must be list"),
     (["--env", "Pendulum-v1"], r"exit 2: Pendulum-v1 is not a task suite .*use a melts_envs id"),
+    (
+        ["--algo", "melts_gauss", "-params", "kl_weight:0.1"],
+        r"exit 2: Hyperparameter 'kl_weight' is now task_inference_kwargs\['kl_weight'\]: write task_inference_kwargs:",
+    ),
+    (
+        ["--algo", "melts_gauss", "-params", "task_inference_kwargs:dict(kl_wieght=1.0)"],
+        r"exit 2: Bad hyperparameters .*task_inference_kwargs has no setting 'kl_wieght'\. Did you mean 'kl_weight'",
+    ),
+    (
+        ["--algo", "melts_gauss", "-params", "task_inference_kwargs:dict(ratio=-1)"],
+        r"exit 2: .*task_inference_kwargs\['ratio'\] must be a finite number >= 0, got -1",
+    ),
+    (
+        ["--algo", "melts_dpmm", "-params", "prior_kwargs:dict(fit_interval=0)"],
+        r"exit 2: .*prior_kwargs\['fit_interval'\] must be an integer >= 1, got 0",
+    ),
+    (["--algo", "melts_gauss", "-params", "check_finite:'no'"], r"exit 2: Hyperparameter 'check_finite' must be bool"),
+    (["--algo", "sac", "-params", "learning_rate=0.1"], r"exit 2: -params expects key:value pairs, got 'learning_rate=0\.1'"),
+    (["--algo", "sac", "-params", "learning_rate:__import__('os')"], r"exit 2: Cannot parse value .*nothing is evaluated"),
+    (["--env-kwargs", "colour:3"], r"exit 2: Bad env kwargs for MeltsPoint-v0 \{'colour': 3\}: TypeError: .*'colour'"),
+    (["--vec-env", "ray"], r"exit 2: Unknown --vec-env 'ray'\. Valid choices: dummy, subproc"),
+    (["--preset", "big"], r"exit 2: Unknown preset 'big'\. Valid choices: cpu_sized, none, reference"),
 ]:
     CASES.append(Case(C, " ".join(argv), lambda tmp, argv=argv: cli(argv, tmp / "logs"), CliExit, match))
 
@@ -450,15 +547,67 @@ def _(tmp: Path) -> None:
 L = "loading"
 
 
-@case(L, "a model file that is not a zip", ValueError, "wasn't a zip-file")
+@case(L, "a model file that is not a zip", ValueError, r"bad\.zip is not an intact saved model .*BadZipFile")
 def _(tmp: Path) -> None:
     (tmp / "bad.zip").write_bytes(b"not a zip")
     SACMelts.load(tmp / "bad.zip")
 
 
-@case(L, "a model file that does not exist", FileNotFoundError, "No such file or directory")
+@case(L, "a model file that does not exist", ValueError, r"nope\.zip is not an intact saved model .*FileNotFoundError")
 def _(tmp: Path) -> None:
     SACMelts.load(tmp / "nope.zip")
+
+
+@case(L, "a truncated model zip (killed while writing)", ValueError, r"half\.zip is not an intact saved model")
+def _(tmp: Path) -> None:
+    trained().save(tmp / "model.zip")
+    data = (tmp / "model.zip").read_bytes()
+    (tmp / "half.zip").write_bytes(data[: len(data) // 2])
+    SACMelts.load(tmp / "half.zip")
+
+
+@case(L, "a model zip with altered bytes inside a member", ValueError, r"corrupt\.zip is not an intact saved model .*corrupt")
+def _(tmp: Path) -> None:
+    trained().save(tmp / "model.zip")
+    data = bytearray((tmp / "model.zip").read_bytes())
+    data[len(data) // 3 : len(data) // 3 + 64] = bytes(64)  # the member's CRC no longer matches
+    (tmp / "corrupt.zip").write_bytes(bytes(data))
+    SACMelts.load(tmp / "corrupt.zip")
+
+
+@case(L, "a plain SB3 SAC zip", ValueError, r"sac\.zip is not a model of this sb3-melts version .*SACMelts\.load needs a zip")
+def _(tmp: Path) -> None:
+    from stable_baselines3 import SAC
+
+    SAC("MlpPolicy", "Pendulum-v1", buffer_size=100, device="cpu").save(tmp / "sac.zip")
+    SACMelts.load(tmp / "sac.zip")
+
+
+@case(L, "a SACMelts zip given to TQCMelts.load", ValueError, r"point\.zip is a SACMelts model; TQCMelts\.load needs")
+def _(tmp: Path) -> None:
+    from sb3_melts import TQCMelts
+
+    trained().save(tmp / "point.zip")
+    TQCMelts.load(tmp / "point.zip")
+
+
+@case(L, "a model zip given to load_replay_buffer", ValueError, r"model\.zip is a model zip .*, not a replay buffer")
+def _(tmp: Path) -> None:
+    trained().save(tmp / "model.zip")
+    trained().load_replay_buffer(tmp / "model.zip")
+
+
+@case(L, "a replay buffer of a Point model into a Cheetah model", ValueError,
+      r"point\.pkl does not fit this model: its observation size .* is \(\d+,\), the model's \(\d+,\)")  # fmt: skip
+def _(tmp: Path) -> None:
+    trained().save_replay_buffer(tmp / "point.pkl")
+    tiny("MeltsCheetah8-v0").load_replay_buffer(tmp / "point.pkl")
+
+
+@case(L, "a replay buffer file that is not a pickle", ValueError, r"junk\.pkl is not a readable replay buffer: Unpickling")
+def _(tmp: Path) -> None:
+    (tmp / "junk.pkl").write_bytes(b"\x80\x04not a pickle")
+    trained().load_replay_buffer(tmp / "junk.pkl")
 
 
 @case(L, "loading a Point model with a Cheetah env", ValueError, "Observation spaces do not match")

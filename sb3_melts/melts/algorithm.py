@@ -21,7 +21,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from sb3_melts.checks import check_choice, check_int
 from sb3_melts.common.buffers import MeltsReplayBuffer, MeltsReplayBufferSamples
 from sb3_melts.common.latent_buffer import LatentReplayView
-from sb3_melts.common.wrappers import ContextLayout, ContextObservation
+from sb3_melts.common.wrappers import ContextLayout, ContextObservation, vec_env_has_context
 from sb3_melts.melts.envs import add_context
 from sb3_melts.melts.extractor import MeltsFeaturesExtractor
 from sb3_melts.melts.latents import TaskLatents
@@ -166,10 +166,10 @@ class MeltsAlgorithm(SavingMixin):
     @staticmethod
     def _wrap_env(env: GymEnv, verbose: int = 0, monitor_wrapper: bool = True) -> VecEnv:
         if isinstance(env, VecEnv):
-            if not all(env.env_is_wrapped(ContextObservation)):
+            if not vec_env_has_context(env):
                 raise ValueError(
-                    "Every sub-env of the VecEnv needs a ContextObservation wrapper: build it with "
-                    "make_vec_env(env_id, n_envs, wrapper_class=ContextObservation, wrapper_kwargs=dict(context_size=...))"
+                    "The VecEnv needs the context window: wrap it with VecContextObservation(venv, context_size=...) "
+                    "(the MELTS algorithms do it themselves for VecEnvs given to them), or ContextObservation on every sub-env"
                 )
         elif not is_wrapped(env, ContextObservation):
             raise ValueError("The env needs a ContextObservation wrapper (the MELTS algorithms add it to ids and gym.Envs)")

@@ -56,8 +56,8 @@ class SACMelts(MeltsAlgorithm, SAC):
 
     :param policy: ``"MlpPolicy"`` (:class:`~sb3_melts.melts.policies.MeltsPolicy`), a subclass, or SB3's
         ``SACPolicy`` with ``policy_kwargs=dict(features_extractor_class=MeltsFeaturesExtractor)``
-    :param env: an env id, a ``gym.Env``, or a VecEnv (a ``DummyVecEnv`` of plain envs is re-wrapped; other VecEnvs
-        must already have ``ContextObservation`` on every sub-env)
+    :param env: an env id, a ``gym.Env``, or a VecEnv of plain envs (``SubprocVecEnv`` included; SACMelts adds the
+        window itself), or one that has it already (under ``VecNormalize(norm_obs=False)``, say)
     :param learning_rate: Adam learning rate of the actor and critics
     :param buffer_size: replay buffer capacity (the reference: 10^7)
     :param learning_starts: env steps of uniform random actions before training
