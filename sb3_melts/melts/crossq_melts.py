@@ -24,13 +24,13 @@ class CrossQMelts(MeltsAlgorithm, CrossQ):
     batches (its critic reads ``[s, z]`` and ``[s', z']`` in one batch-renormalised pass; there is no target network).
 
     The MELTS schedule defaults are SACMelts's (the reference's ratios per env step); the CrossQ arguments keep
-    CrossQ's defaults (``learning_rate=1e-3``, ``ent_coef="auto"``, ``policy_delay=3``, the policy's ``net_arch``).
+    CrossQ's defaults (``learning_rate=1e-3``, ``ent_coef="auto"``, ``policy_delay=3``, the policy's ``net_arch``). The other
+    arguments are SACMelts's and CrossQ's, with the same meaning.
 
     :param policy: ``"MlpPolicy"`` (:class:`~sb3_melts.melts.policies.MeltsCrossQPolicy`), a subclass, or
         ``CrossQPolicy`` with ``policy_kwargs=dict(features_extractor_class=MeltsFeaturesExtractor)``
     :param env: as for SACMelts
     :param policy_delay: as in CrossQ
-    :param kwargs_doc: the other arguments are SACMelts's and CrossQ's, with the same meaning
     """
 
     __doc__ = (__doc__ or "") + MELTS_PARAMETERS_DOC

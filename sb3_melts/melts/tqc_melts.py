@@ -23,13 +23,13 @@ class TQCMelts(MeltsAlgorithm, TQC):
     argument are :class:`~sb3_melts.SACMelts`'s; the gradient steps are TQC's own ``train()`` on ``[s, z]`` batches.
 
     The MELTS schedule defaults are SACMelts's (the reference's ratios per env step); the TQC arguments keep TQC's
-    defaults (``ent_coef="auto"``, ``top_quantiles_to_drop_per_net=2``, the policy's ``net_arch``).
+    defaults (``ent_coef="auto"``, ``top_quantiles_to_drop_per_net=2``, the policy's ``net_arch``). The other
+    arguments are SACMelts's and TQC's, with the same meaning.
 
     :param policy: ``"MlpPolicy"`` (:class:`~sb3_melts.melts.policies.MeltsTQCPolicy`), a subclass, or
         ``TQCPolicy`` with ``policy_kwargs=dict(features_extractor_class=MeltsFeaturesExtractor)``
     :param env: as for SACMelts
     :param top_quantiles_to_drop_per_net: as in TQC
-    :param kwargs_doc: the other arguments are SacMelts's and TQC's, with the same meaning
     """
 
     __doc__ = (__doc__ or "") + MELTS_PARAMETERS_DOC
