@@ -165,6 +165,9 @@ def test_checkpoint_round_trip_restores_rng_optimizers_and_prior(tmp_path):
         for pid, slot in state["state"].items():
             th.testing.assert_close(loaded_optimizers[key]["state"][pid]["exp_avg"], slot["exp_avg"])
     assert loaded.prior.n_components == model.prior.n_components
+    # the latents of the next DPMM refit come back too: a resumed run refits on the same pool, not on an empty one
+    assert len(model.task_learner.latent_pool) == 32 and loaded.task_learner.last_fit == model.task_learner.last_fit
+    th.testing.assert_close(loaded.task_learner.latent_pool, model.task_learner.latent_pool, rtol=0, atol=0)
     for key, value in prior_state.items():
         if isinstance(value, np.ndarray):
             np.testing.assert_array_equal(loaded.prior.state_dict()[key], value)
