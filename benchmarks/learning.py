@@ -1,18 +1,25 @@
 """
 Learning benchmark: MELTS-DPMM, MELTS-Gauss and SAC without context (plus the SAC oracle with the true task in
-its observation, an upper bound) on ``MeltsPoint-v0`` and ``MeltsCheetahGoal2-v0`` at CPU-sized budgets, several
-seeds, through ``train.py`` itself. Reports the final zero-shot test return (mean and 95 % Student-t interval
-over seeds), per base task, the final number of DPMM clusters K with ARI/NMI, and draws the plots of
-``sb3_melts.plot``. Writes ``benchmarks/results/learning.md`` and ``benchmarks/results/learning/*.png``.
+its observation, an upper bound) on ``MeltsPoint-v0``, ``MeltsCheetahGoal2-v0``, ``MeltsCheetahDir-v0``,
+``MeltsCheetahVel-v0`` and ``MeltsCheetah8-v0`` at CPU-sized budgets, several seeds, through ``train.py`` itself
+with the learning configs of ``docs/learning.md``. Reports the final zero-shot test return (mean and 95 %
+Student-t interval over seeds), per base task, the final number of DPMM clusters K with ARI/NMI, wall and CPU
+time per run, the targets of each suite (task-blind bounds included), and draws the plots of ``sb3_melts.plot``
+(curves with 95 % intervals over seeds). Writes ``benchmarks/results/learning.md`` and
+``benchmarks/results/learning/*.png``.
 
 Expected (by analogy with paper Fig. 14, whose baselines are PEARL, RL^2 and ProMP, not SAC): MELTS-DPMM >= MELTS-Gauss >
 SAC without context. The script says whether that comes out.
 
 Usage::
 
-    python benchmarks/learning.py                       # both envs, 4 algos, seeds 0 1 2, 2 runs at a time
+    python benchmarks/learning.py --envs point goal2    # 4 algos, seeds 0 1 2, 2 runs at a time
+    python benchmarks/learning.py --envs dir --steps dir=100000     # hours on 2 cores: see BENCHMARKS.md
     python benchmarks/learning.py --envs point --seeds 0 1 2 3 4 --jobs 1
     python benchmarks/learning.py --steps point=40000 goal2=30000
+
+Runs found finished under ``--log-folder`` at the requested budget are reused (delete a run's folder to rerun it),
+so runs started elsewhere with the same layout (``<folder>/<env>/seed<s>/<algo>/<EnvId>_1``) are summarised too.
 """
 
 from __future__ import annotations
@@ -37,7 +44,11 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 ENVS = {
     "point": ("MeltsPoint-v0", os.path.join(ROOT, "configs", "point_cpu.yml")),
     "goal2": ("MeltsCheetahGoal2-v0", os.path.join(ROOT, "configs", "cheetah_goal2_cpu.yml")),
+    "dir": ("MeltsCheetahDir-v0", os.path.join(ROOT, "configs", "cheetah_dir_cpu.yml")),
+    "vel": ("MeltsCheetahVel-v0", os.path.join(ROOT, "configs", "cheetah_vel_cpu.yml")),
+    "c8": ("MeltsCheetah8-v0", os.path.join(ROOT, "configs", "cheetah8_cpu.yml")),
 }
+IDLE_C8 = -200.0  # standing still on a Cheetah-8 base task (per-step error 1 of the normalised targets, 200 steps)
 ALGOS = ("melts_dpmm", "melts_gauss", "sac", "sac_oracle")
 LABELS = {
     "melts_dpmm": "MELTS-DPMM",
@@ -63,26 +74,42 @@ def run_one(env_key: str, algo: str, seed: int, steps: int | None, log_folder: s
         with open(os.path.join(done_dir, "eval.csv"), newline="") as file:
             rows = list(csv.DictReader(file))
         wall = float(rows[-1]["time_s"])  # training + evaluation time, without the process start
-        if os.path.exists(os.path.join(done_dir, "wall_s.txt")):
-            with open(os.path.join(done_dir, "wall_s.txt")) as file:
-                wall = float(file.read())
+        wall = _read_seconds(os.path.join(done_dir, "wall_s.txt"), wall)
+        cpu = _read_seconds(os.path.join(done_dir, "cpu_s.txt"), math.nan)
         if steps is None or int(float(rows[-1]["timesteps"])) == steps:
             print(f"  {env_key:6s} {algo:12s} seed {seed}: reused ({float(rows[-1]['return_mean']):.2f})", flush=True)
-            return {"env": env_key, "algo": algo, "seed": seed, "wall_s": wall, "run_dir": done_dir, "rows": rows}
+            found = {"wall_s": wall, "cpu_s": cpu, "run_dir": done_dir, "rows": rows}
+            return {"env": env_key, "algo": algo, "seed": seed, **found}
     shutil.rmtree(os.path.join(log_folder, env_key, f"seed{seed}", algo), ignore_errors=True)
+    os.makedirs(os.path.join(log_folder, env_key, f"seed{seed}"), exist_ok=True)
+    log_path = os.path.join(log_folder, env_key, f"seed{seed}", f"{algo}.log")
     start = time.time()
-    proc = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    with open(log_path, "w") as log:
+        # a file, not a pipe, so that os.wait4 (which gives this child's own CPU time) cannot block on a full pipe
+        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env={**os.environ, "OMP_NUM_THREADS": "1"})
+        _, status, usage = os.wait4(proc.pid, 0)
     wall = time.time() - start
-    if proc.returncode != 0:
-        raise RuntimeError(f"{' '.join(cmd)} failed:\n{proc.stderr[-3000:]}")
+    cpu = usage.ru_utime + usage.ru_stime
+    if os.waitstatus_to_exitcode(status) != 0:
+        with open(log_path) as log:
+            raise RuntimeError(f"{' '.join(cmd)} failed:\n{log.read()[-3000:]}")
     run_dir = done_dir
-    with open(os.path.join(run_dir, "wall_s.txt"), "w") as file:
-        file.write(f"{wall:.1f}\n")
+    for name, value in (("wall_s.txt", wall), ("cpu_s.txt", cpu)):
+        with open(os.path.join(run_dir, name), "w") as file:
+            file.write(f"{value:.1f}\n")
     with open(os.path.join(run_dir, "eval.csv"), newline="") as file:
         rows = list(csv.DictReader(file))
     last = rows[-1]
     print(f"  {env_key:6s} {algo:12s} seed {seed}: return {float(last['return_mean']):8.2f}  ({wall:.0f} s)", flush=True)
-    return {"env": env_key, "algo": algo, "seed": seed, "wall_s": wall, "run_dir": run_dir, "rows": rows}
+    return {"env": env_key, "algo": algo, "seed": seed, "wall_s": wall, "cpu_s": cpu, "run_dir": run_dir, "rows": rows}
+
+
+def _read_seconds(path: str, default: float) -> float:
+    """A run's ``wall_s.txt`` / ``cpu_s.txt`` (seconds), or ``default`` for a run that has none."""
+    if os.path.exists(path):
+        with open(path) as file:
+            return float(file.read())
+    return default
 
 
 def interval(values: list[float]) -> tuple[float, float]:
@@ -113,8 +140,8 @@ def summarise(results: list[dict], env_key: str, algos: list[str]) -> tuple[list
         "",
         "| algorithm | zero-shot return | per seed | "
         + " | ".join(base_tasks)
-        + " | final K | ARI | NMI | wall time per run |",
-        "|---|---:|---|" + "---:|" * len(base_tasks) + "---:|---:|---:|---:|",
+        + " | final K | ARI | NMI | wall time per run | CPU time per run |",
+        "|---|---:|---|" + "---:|" * len(base_tasks) + "---:|---:|---:|---:|---:|",
     ]
     means = {}
     for algo in algos:
@@ -132,9 +159,77 @@ def summarise(results: list[dict], env_key: str, algos: list[str]) -> tuple[list
         lines.append(
             f"| {LABELS[algo]} | **{mean:.2f}** ± {half:.2f} | {', '.join(f'{v:.1f}' for v in finals)} | "
             + " | ".join(f"{v:.1f}" for v in per_base)
-            + f" | {k_text} | {ari} | {nmi} | {np.mean([r['wall_s'] for r in runs]):.0f} s |"
+            + f" | {k_text} | {ari} | {nmi} | {np.mean([r['wall_s'] for r in runs]):.0f} s"
+            + f" | {np.mean([r['cpu_s'] for r in runs]):.0f} s |"
         )
     return lines, means
+
+
+def per_base_means(results: list[dict], env_key: str, algo: str) -> dict[str, float]:
+    """Mean over seeds of each base task's final zero-shot return."""
+    runs = [r for r in results if r["env"] == env_key and r["algo"] == algo]
+    columns = [c for c in runs[0]["rows"][-1] if c.startswith("return/")] if runs else []
+    return {c.split("/", 1)[1]: float(np.nanmean([_f(r["rows"][-1], c) for r in runs])) for c in columns}
+
+
+def velocity_blind_bound(task_seed: int = 0) -> tuple[float, float]:
+    """
+    The best task-blind policy on MeltsCheetahVel-v0's test tasks: running at one constant speed ``c`` for the
+    whole episode earns ``-T |c - g|`` on a task of goal speed ``g`` (control cost left out, so this bounds such a
+    policy from above); the best ``c`` is the goals' median.
+
+    :return: ``(c, mean return over the test tasks)``
+    """
+    import gymnasium as gym
+
+    import melts_envs  # noqa: F401  (registers the suites)
+
+    env = gym.make("MeltsCheetahVel-v0", task_seed=task_seed)
+    goals = np.array([task.target[0] for task in env.unwrapped.task_set.tasks("test")])
+    horizon = 200  # the suites' episode length
+    best = float(np.median(goals))
+    return best, float(-horizon * np.mean(np.abs(best - goals)))
+
+
+def targets(results: list[dict], env_key: str, means: dict[str, tuple[float, float]]) -> list[str]:
+    """The learning issue's targets for one suite, each marked met or not met with its numbers."""
+
+    def mark(ok: bool) -> str:
+        return "met" if ok else "**not met**"
+
+    lines = []
+    have = set(means)
+    if "melts_dpmm" in have and "melts_gauss" in have:
+        d, g = means["melts_dpmm"][0], means["melts_gauss"][0]
+        lines.append(f"- MELTS-DPMM >= MELTS-Gauss: {d:.1f} vs {g:.1f}: {mark(d >= g)}")
+    if env_key == "dir":
+        for algo in ("melts_dpmm", "melts_gauss"):
+            if algo in have:
+                per = per_base_means(results, env_key, algo)
+                ok = all(v >= 200.0 for v in per.values())
+                text = ", ".join(f"{k} {v:+.1f}" for k, v in per.items())
+                lines.append(f"- {LABELS[algo]}: each direction >= +200: {text}: {mark(ok)}")
+        if {"melts_dpmm", "sac_oracle"} <= have:
+            d, o = means["melts_dpmm"][0], means["sac_oracle"][0]
+            lines.append(f"- MELTS-DPMM >= 0.7x SAC oracle: {d:.1f} vs 0.7 x {o:.1f} = {0.7 * o:.1f}: {mark(d >= 0.7 * o)}")
+    if env_key == "vel":
+        speed, bound = velocity_blind_bound()
+        lines.append(f"- best task-blind policy (constant {speed:.2f} m/s, control cost left out): {bound:.1f}")
+        if {"melts_dpmm", "sac_oracle"} <= have:
+            d, o = means["melts_dpmm"][0], means["sac_oracle"][0]
+            need = bound + 0.5 * (o - bound)
+            lines.append(f"- MELTS-DPMM >= bound + half its gap to the oracle: {d:.1f} vs {need:.1f}: {mark(d >= need)}")
+    if env_key == "c8":
+        for algo in ("melts_dpmm", "melts_gauss", "sac_oracle"):
+            if algo in have:
+                per = per_base_means(results, env_key, algo)
+                above = [k for k, v in per.items() if v > -150.0]
+                lines.append(
+                    f"- {LABELS[algo]}: base tasks above -150 (idle {IDLE_C8:.0f}): {len(above)} of {len(per)}"
+                    + (f" ({', '.join(above)})" if above else "")
+                    + (f": {mark(len(above) >= 5)} (target 5)" if algo == "melts_dpmm" else "")
+                )
+    return lines
 
 
 def verdict(means: dict[str, tuple[float, float]]) -> str:
@@ -225,7 +320,7 @@ def main() -> None:
         "",
         f"- command: `{command.strip()}`",
         f"- date: {datetime.datetime.now().strftime('%Y-%m-%d %H:%M')}; total wall time {total / 60:.1f} min "
-        f"({args.jobs} runs at a time, one torch thread each)",
+        f"({args.jobs} runs at a time, one torch thread each; CPU time is each run's own process time)",
         f"- machine: {os.cpu_count()} CPU cores ({cpu}), torch {th.__version__}, no GPU; the cores were shared with "
         "other work, so wall times are noisy",
         f"- configs: {', '.join(f'`configs/{os.path.basename(ENVS[e][1])}`' for e in args.envs)} (every algorithm gets the "
@@ -242,6 +337,9 @@ def main() -> None:
         text = f"**{ENVS[env_key][0]}**: {verdict(means)}"
         verdicts.append(text)
         lines += [text, ""]
+        goals = targets(results, env_key, means)
+        if goals:
+            lines += ["Targets:", "", *goals, ""]
     lines += ["### Figures", ""]
     for path in figures:
         rel = os.path.relpath(path, args.out)
