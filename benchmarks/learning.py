@@ -69,17 +69,10 @@ def run_one(env_key: str, algo: str, seed: int, steps: int | None, log_folder: s
     if steps is not None:
         cmd += ["-n", str(steps)]
     done_dir = os.path.join(log_folder, env_key, f"seed{seed}", algo, f"{env_id}_1")
-    if os.path.exists(os.path.join(done_dir, "zero_shot_returns.csv")):
-        # finished by an earlier invocation with the same budget: reuse it (delete the folder to rerun)
-        with open(os.path.join(done_dir, "eval.csv"), newline="") as file:
-            rows = list(csv.DictReader(file))
-        wall = float(rows[-1]["time_s"])  # training + evaluation time, without the process start
-        wall = _read_seconds(os.path.join(done_dir, "wall_s.txt"), wall)
-        cpu = _read_seconds(os.path.join(done_dir, "cpu_s.txt"), math.nan)
-        if steps is None or int(float(rows[-1]["timesteps"])) == steps:
-            print(f"  {env_key:6s} {algo:12s} seed {seed}: reused ({float(rows[-1]['return_mean']):.2f})", flush=True)
-            found = {"wall_s": wall, "cpu_s": cpu, "run_dir": done_dir, "rows": rows}
-            return {"env": env_key, "algo": algo, "seed": seed, **found}
+    found = _finished(done_dir, steps)
+    if found is not None:
+        print(f"  {env_key:6s} {algo:12s} seed {seed}: reused ({float(found['rows'][-1]['return_mean']):.2f})", flush=True)
+        return {"env": env_key, "algo": algo, "seed": seed, **found}
     shutil.rmtree(os.path.join(log_folder, env_key, f"seed{seed}", algo), ignore_errors=True)
     os.makedirs(os.path.join(log_folder, env_key, f"seed{seed}"), exist_ok=True)
     log_path = os.path.join(log_folder, env_key, f"seed{seed}", f"{algo}.log")
@@ -102,6 +95,36 @@ def run_one(env_key: str, algo: str, seed: int, steps: int | None, log_folder: s
     last = rows[-1]
     print(f"  {env_key:6s} {algo:12s} seed {seed}: return {float(last['return_mean']):8.2f}  ({wall:.0f} s)", flush=True)
     return {"env": env_key, "algo": algo, "seed": seed, "wall_s": wall, "cpu_s": cpu, "run_dir": run_dir, "rows": rows}
+
+
+def _finished(run_dir: str, steps: int | None) -> dict | None:
+    """
+    An earlier run to reuse (delete its folder to rerun it): one that finished at the budget, or a longer or
+    interrupted run with the same settings whose ``eval.csv`` reaches the budget; its evaluations up to the budget
+    are read (nothing in these settings depends on the total number of steps, so its first ``steps`` are the
+    shorter run). Its wall time is then that of the last row read; its CPU time that of ``cpu_s.txt`` only when it
+    finished at the budget.
+    """
+    path = os.path.join(run_dir, "eval.csv")
+    if not os.path.exists(path):
+        return None
+    with open(path, newline="") as file:
+        rows = list(csv.DictReader(file))
+    complete = os.path.exists(os.path.join(run_dir, "zero_shot_returns.csv"))
+    if steps is None:
+        if not complete:
+            return None
+    else:
+        rows = [row for row in rows if int(float(row["timesteps"])) <= steps]
+        if not rows or int(float(rows[-1]["timesteps"])) != steps:
+            return None
+        complete = complete and len(rows) == sum(1 for _ in open(path)) - 1
+    wall = float(rows[-1]["time_s"])  # training + evaluation time, without the process start
+    cpu = math.nan
+    if complete:
+        wall = _read_seconds(os.path.join(run_dir, "wall_s.txt"), wall)
+        cpu = _read_seconds(os.path.join(run_dir, "cpu_s.txt"), math.nan)
+    return {"wall_s": wall, "cpu_s": cpu, "run_dir": run_dir, "rows": rows}
 
 
 def _read_seconds(path: str, default: float) -> float:
@@ -160,7 +183,7 @@ def summarise(results: list[dict], env_key: str, algos: list[str]) -> tuple[list
             f"| {LABELS[algo]} | **{mean:.2f}** ± {half:.2f} | {', '.join(f'{v:.1f}' for v in finals)} | "
             + " | ".join(f"{v:.1f}" for v in per_base)
             + f" | {k_text} | {ari} | {nmi} | {np.mean([r['wall_s'] for r in runs]):.0f} s"
-            + f" | {np.mean([r['cpu_s'] for r in runs]):.0f} s |"
+            + f" | {np.nanmean([r['cpu_s'] for r in runs]):.0f} s |"
         )
     return lines, means
 
