@@ -15,6 +15,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 import melts_envs  # noqa: F401  (registers the ids)
 from sb3_melts import MeltsPolicy, SACMelts
 from sb3_melts.common.wrappers import ContextObservation
+from sb3_melts.melts import presets
 
 from melts_tiny import TINY, tiny
 
@@ -46,13 +47,35 @@ def test_learn_logs_task_inference_next_to_sac() -> None:
     assert model.observation_space.shape == (4 + 4 * (2 * 4 + 2 + 1 + 1),)
 
 
-def test_reference_defaults() -> None:
+def test_defaults_are_the_cpu_learning_setting() -> None:
     model = SACMelts("MlpPolicy", "MeltsPoint-v0", device="cpu", buffer_size=1000)
+    assert model.policy.net_arch == [256, 256]
+    assert model.ent_coef == "auto"
+    settings = model.task_inference_settings
+    assert (model.gamma, model.tau, model.batch_size, settings.batch_size) == (0.99, 0.005, 256, 256)
+    assert (model.train_freq.frequency, model.gradient_steps, model.learning_starts) == (2, 1, 2000)
+    assert (settings.encoder_hidden_dim, settings.ratio, settings.reconstruction, settings.reconstruction_rows) == (
+        64,
+        1 / 8,
+        "episode",
+        17,
+    )
+    assert (model.context_size, model.latent_dim, settings.kl_weight) == (16, 8, 5e-4)
+    assert (model.prior_settings.fit_start, model.prior_settings.fit_interval, model.prior_settings.fit_n_latents) == (
+        20_000,
+        10_000,
+        4096,
+    )
+
+
+def test_reference_preset() -> None:
+    model = SACMelts("MlpPolicy", "MeltsPoint-v0", device="cpu", **presets.merge(presets.REFERENCE, dict(buffer_size=1000)))
     assert model.policy.net_arch == [300, 300, 300]
     assert float(model.ent_coef_tensor) == pytest.approx(0.2)
     settings = model.task_inference_settings
     assert (model.gamma, model.tau, model.batch_size, settings.batch_size) == (0.99, 0.005, 256, 4096)
-    assert model.gradient_steps * settings.ratio == 8  # 2048 : 128 per 16,000 steps = 128 : 8 per 1,000
+    assert (settings.encoder_hidden_dim, settings.reconstruction, settings.reconstruction_rows) == (None, "episode", None)
+    assert model.gradient_steps * settings.ratio == 128  # 2048 SAC : 128 task-inference steps per 16,000 env steps
     assert model.gradient_steps / model.train_freq.frequency == pytest.approx(2048 / 16000)
     assert (model.context_size, model.latent_dim, settings.kl_weight) == (16, 8, 5e-4)
     assert (model.prior_settings.fit_start, model.prior_settings.fit_interval, model.prior_settings.fit_n_latents) == (

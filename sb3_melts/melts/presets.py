@@ -35,6 +35,7 @@ REFERENCE: dict[str, Any] = dict(
         batch_size=4096,
         ratio=128 / 2048,
         reconstruction="episode",
+        reconstruction_rows=None,  # every transition of the episode
         state_loss_weight=1 / 3,
         reward_loss_weight=1 / 3,
         kl_weight=5e-4,

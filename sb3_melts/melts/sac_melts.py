@@ -21,14 +21,14 @@ MELTS_PARAMETERS_DOC = """
     :param prior: ``"gauss"`` (N(0, I), MELTS-Gauss) or ``"dpmm"`` (Dirichlet process mixture, MELTS-DPMM)
     :param kl_assignment: with ``prior="dpmm"``: ``"soft"`` (eq. 29) or ``"hard"`` (eq. 28)
     :param task_inference_kwargs: settings of the task inference, by name (a key left out keeps its default; see
-        :class:`~sb3_melts.melts.settings.TaskInferenceSettings`): ``batch_size`` (4,096), ``ratio`` (task-inference
-        steps per gradient step, 1/16), ``lr`` (3e-4), ``encoder_hidden_dim``, ``state_decoder_arch``,
+        :class:`~sb3_melts.melts.settings.TaskInferenceSettings`): ``batch_size`` (256), ``ratio`` (task-inference
+        steps per gradient step, 1/8), ``lr`` (3e-4), ``encoder_hidden_dim`` (64), ``state_decoder_arch``,
         ``reward_decoder_arch``, ``reconstruction`` (``"episode"``), ``max_reconstruction_steps``,
-        ``reconstruction_rows``, ``decode_chunk_rows``, ``state_loss_weight``, ``reward_loss_weight``, ``kl_weight``,
+        ``reconstruction_rows`` (17), ``decode_chunk_rows``, ``state_loss_weight``, ``reward_loss_weight``, ``kl_weight``,
         ``recency``, ``sac_context``, ``next_context``, ``weight_init``, ``context_encoder_class``
     :param prior_kwargs: when the DPMM is refitted and its settings (see
-        :class:`~sb3_melts.melts.settings.PriorSettings`): ``fit_start`` (1.6 M env steps), ``fit_interval``
-        (16,000), ``fit_n_latents`` (4,096), ``dpmm_kwargs``
+        :class:`~sb3_melts.melts.settings.PriorSettings`): ``fit_start`` (20,000 env steps), ``fit_interval``
+        (10,000), ``fit_n_latents`` (4,096), ``dpmm_kwargs``
     :param check_finite: stop ``learn`` with an error naming the step and the env when an env returns a NaN or
         infinite observation or reward, before it is stored (one would turn the encoder's weights into NaN)
     :param _init_setup_model: build the networks now (``load`` passes False)
@@ -50,9 +50,12 @@ class SACMelts(MeltsAlgorithm, SAC):
     each transition and rebuilds the windows. Everything beyond SAC is shared with ``TQCMelts`` and ``CrossQMelts``
     (:class:`~sb3_melts.melts.algorithm.MeltsAlgorithm`).
 
-    The defaults are the reference code's c8 settings, with its ratios per env step: for every 16,000 env steps,
-    2,048 SAC steps (batch 256) and 128 task-inference steps (batch 4,096); ``sb3_melts.melts.presets`` has the
-    full ``REFERENCE`` configuration and a ``CPU_SIZED`` one.
+    The defaults are the setting that learned the Half-Cheetah suites on a 2-core CPU (``docs/learning.md``): SB3's
+    SAC shapes (nets [256, 256], batch 256, learned entropy coefficient) at one SAC step per 2 env steps, a GRU of
+    64, one task-inference step of 256 windows per 8 SAC steps, each window decoding 17 transitions of its episode,
+    and DPMM refits every 10,000 env steps from 20,000 on. They cost about as much per env step as SB3's SAC
+    defaults and scale to a GPU by raising ``train_freq`` / ``gradient_steps`` and the batch sizes, as SAC's do.
+    ``sb3_melts.melts.presets`` has the paper's ``REFERENCE`` configuration (a GPU setting) and ``CPU_SIZED``.
 
     :param policy: ``"MlpPolicy"`` (:class:`~sb3_melts.melts.policies.MeltsPolicy`), a subclass, or SB3's
         ``SACPolicy`` with ``policy_kwargs=dict(features_extractor_class=MeltsFeaturesExtractor)``
@@ -71,7 +74,7 @@ class SACMelts(MeltsAlgorithm, SAC):
     :param replay_buffer_kwargs: extra keyword arguments of the buffer
     :param optimize_memory_usage: not supported (the buffer already stores each transition once)
     :param n_steps: n-step returns for the critics (SB3's rule; z' is inferred for the s' the return bootstraps from)
-    :param ent_coef: entropy coefficient (the reference: fixed 0.2; ``"auto"`` learns it as in SAC)
+    :param ent_coef: entropy coefficient (``"auto"`` learns it as in SAC; the reference fixes 0.2)
     :param target_update_interval: as in SAC
     :param target_entropy: as in SAC
     :param use_sde: as in SAC
@@ -90,7 +93,7 @@ class SACMelts(MeltsAlgorithm, SAC):
     __doc__ = (__doc__ or "") + MELTS_PARAMETERS_DOC
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MeltsPolicy}
-    default_net_arch = [300, 300, 300]  # the reference's
+    default_net_arch = [256, 256]  # SB3's SAC default (the reference: [300, 300, 300], in REFERENCE)
 
     def __init__(
         self,
@@ -98,18 +101,18 @@ class SACMelts(MeltsAlgorithm, SAC):
         env: GymEnv | str | None,
         learning_rate: float | Schedule = 3e-4,
         buffer_size: int = 1_000_000,
-        learning_starts: int = 1000,
+        learning_starts: int = 2000,
         batch_size: int = 256,
         tau: float = 0.005,
         gamma: float = 0.99,
-        train_freq: int | tuple[int, str] = (1000, "step"),
-        gradient_steps: int = 128,
+        train_freq: int | tuple[int, str] = 2,
+        gradient_steps: int = 1,
         action_noise: ActionNoise | None = None,
         replay_buffer_class: type[ReplayBuffer] | None = None,
         replay_buffer_kwargs: dict[str, Any] | None = None,
         optimize_memory_usage: bool = False,
         n_steps: int = 1,
-        ent_coef: str | float = 0.2,
+        ent_coef: str | float = "auto",
         target_update_interval: int = 1,
         target_entropy: str | float = "auto",
         use_sde: bool = False,

@@ -28,7 +28,8 @@ NEXT_CONTEXTS: tuple[str, ...] = get_args(NextContext)
 @dataclasses.dataclass(frozen=True)
 class TaskInferenceSettings:
     """
-    How the task-inference model is built and trained, and how z reaches the backbone.
+    How the task-inference model is built and trained, and how z reaches the backbone. The defaults are the CPU
+    learning setting of ``docs/learning.md``; ``presets.REFERENCE`` has the reference's values named below.
 
     :param batch_size: windows per task-inference step (the reference: 4,096)
     :param ratio: task-inference steps per backbone gradient step; fractions accumulate over calls (the reference:
@@ -62,15 +63,15 @@ class TaskInferenceSettings:
         numpy mirror for acting; any other class acts through torch
     """
 
-    batch_size: int = 4096
-    ratio: float = 1.0 / 16.0
+    batch_size: int = 256
+    ratio: float = 1.0 / 8.0
     lr: float = 3e-4
-    encoder_hidden_dim: int | None = None
+    encoder_hidden_dim: int | None = 64
     state_decoder_arch: list[int] | None = None
     reward_decoder_arch: list[int] | None = None
     reconstruction: Reconstruction = "episode"
     max_reconstruction_steps: int | None = None
-    reconstruction_rows: int | None = None
+    reconstruction_rows: int | None = 17
     decode_chunk_rows: int | None = 32_768
     state_loss_weight: float = 1.0 / 3.0
     reward_loss_weight: float = 1.0 / 3.0
@@ -118,6 +119,7 @@ class TaskInferenceSettings:
 class PriorSettings:
     """
     When and on what the prior is refitted (``prior="dpmm"``; N(0, I) has nothing to fit), and the DPMM's own settings.
+    The defaults are the CPU learning setting of ``docs/learning.md``; ``presets.REFERENCE`` has the reference's.
 
     :param fit_start: first DPMM fit once this many env steps are done (the reference: epoch 100, 1.6 M steps)
     :param fit_interval: env steps between refits (the reference: once per 16,000-step epoch)
@@ -126,8 +128,8 @@ class PriorSettings:
     :param dpmm_kwargs: keyword arguments of :class:`sb3_melts.dpmm.DPMM` (its defaults are MELTS's)
     """
 
-    fit_start: int = 1_600_000
-    fit_interval: int = 16_000
+    fit_start: int = 20_000
+    fit_interval: int = 10_000
     fit_n_latents: int = 4096
     dpmm_kwargs: dict[str, Any] | None = None
 
