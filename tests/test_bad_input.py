@@ -34,6 +34,8 @@ from sb3_melts.common.buffers import MeltsReplayBuffer
 from sb3_melts.common.wrappers import ContextLayout, ContextObservation, VecContextObservation
 from sb3_melts.task_inference.priors import GaussianPrior, make_prior
 
+from melts_tiny import TINY
+
 pytestmark = [
     pytest.mark.filterwarnings("ignore:.*Box .*infinity"),
     pytest.mark.filterwarnings("ignore:.*is different from the unwrapped version"),
@@ -78,22 +80,8 @@ def started(env_id: str) -> Any:
     return env
 
 
-TINY = dict(
-    learning_starts=10,
-    train_freq=10,
-    gradient_steps=1,
-    batch_size=8,
-    buffer_size=200,
-    context_size=2,
-    latent_dim=2,
-    task_inference_kwargs=dict(batch_size=8, encoder_hidden_dim=8),
-    policy_kwargs=dict(net_arch=[8]),
-    seed=0,
-    device="cpu",
-)
-
-
 def tiny(env: Any = "MeltsPoint-v0", **kwargs: Any) -> SACMelts:
+    """:return: the tests' tiny SACMelts (context_size 4) with ``kwargs`` replacing its arguments"""
     return SACMelts("MlpPolicy", env, **{**TINY, **kwargs})
 
 
@@ -333,7 +321,7 @@ def _(tmp: Path) -> None:
     venv.step_wait()
 
 
-@case(W, "a VecEnv window of another context_size", ValueError, r"context_size \[3\], the model 2")
+@case(W, "a VecEnv window of another context_size", ValueError, r"context_size \[3\], the model 4")
 def _(tmp: Path) -> None:
     tiny(make_vec_env("MeltsPoint-v0", 2, wrapper_class=ContextObservation, wrapper_kwargs=dict(context_size=3)))
 
@@ -362,7 +350,7 @@ for kwargs, match in [
     (dict(gamma=5), "gamma must be a finite number >= 0 and <= 1, got 5"),
     (dict(learning_rate=-1.0), "learning_rate must be a finite number > 0, got -1.0"),
     (dict(tau=0.0), "tau must be a finite number > 0 and <= 1, got 0.0"),
-    (dict(buffer_size=2), r"buffer_size must be larger than context_size=2 \(a window needs its rows stored\), got 2"),
+    (dict(buffer_size=4), r"buffer_size must be larger than context_size=4 \(a window needs its rows stored\), got 4"),
     (dict(train_freq=(0.5, "step")), r"train_freq\[0\] must be an integer >= 1, got 0.5"),
     (dict(ent_coef="auto_x"), "ent_coef must be a positive number, 'auto' or 'auto_<positive number>', got 'auto_x'"),
     # task_inference_kwargs: each key a TaskInferenceSettings field, checked before anything is built
@@ -394,17 +382,17 @@ bad(A, "a setting at the top level that lives in task_inference_kwargs now", lam
 bad(A, "a discrete-action env", lambda: tiny("CartPole-v1"), TypeError, "continuous 1-D Box action space")
 bad(A, "an env that is not an env", lambda: tiny(5), TypeError, "env must be an env id, a gymnasium.Env or a VecEnv, got int")
 bad(A, "VecNormalize of plain envs", lambda: tiny(VecNormalize(make_vec_env("MeltsPoint-v0", 1))), ValueError,
-    r"VecNormalize\(VecContextObservation\(venv, context_size=2\), norm_obs=False")  # fmt: skip
+    r"VecNormalize\(VecContextObservation\(venv, context_size=4\), norm_obs=False")  # fmt: skip
 bad(A, "VecNormalize(norm_obs=True) around the window",
-    lambda: tiny(VecNormalize(VecContextObservation(make_vec_env("MeltsPoint-v0", 1), 2), norm_obs=True)),
+    lambda: tiny(VecNormalize(VecContextObservation(make_vec_env("MeltsPoint-v0", 1), 4), norm_obs=True)),
     ValueError, r"does not support VecNormalize\(norm_obs=True\)")  # fmt: skip
 bad(A, "a window of another context_size", lambda: tiny(ContextObservation(gym.make("MeltsPoint-v0"), 7)), ValueError,
-    "context_size 7, the model 2")  # fmt: skip
+    "context_size 7, the model 4")  # fmt: skip
 bad(A, "the window on only some sub-envs",
-    lambda: tiny(DummyVecEnv([lambda: ContextObservation(gym.make("MeltsPoint-v0"), 2), lambda: gym.make("MeltsPoint-v0")])),
+    lambda: tiny(DummyVecEnv([lambda: ContextObservation(gym.make("MeltsPoint-v0"), 4), lambda: gym.make("MeltsPoint-v0")])),
     ValueError, r"Only sub-envs \[0\] of the VecEnv have a ContextObservation")  # fmt: skip
 bad(A, "predict on a plain observation", lambda: trained().predict(np.zeros(4, np.float32)), ValueError,
-    r"plain observation of size 4.*ContextObservation\(env, context_size=2\)")  # fmt: skip
+    r"plain observation of size 4.*ContextObservation\(env, context_size=4\)")  # fmt: skip
 bad(A, "a NaN reward during learn", lambda: tiny(NanAt(gym.make("MeltsPoint-v0"), 15, "reward")).learn(30), ValueError,
     r"learn\(\) stopped at step 15: env 0 returned a non-finite reward \(NaN or infinity\)\. Nothing of this")  # fmt: skip
 
@@ -430,7 +418,7 @@ bad(A, "buffer: plain observations", lambda: MeltsReplayBuffer(10, spaces.Box(-1
     context_size=3), ValueError, "not a ContextObservation vector")  # fmt: skip
 bad(A, "prior: unknown name", lambda: make_prior("vamp", 2), ValueError, "'gauss', 'dpmm'")
 bad(A, "prior: latent_dim 2.5", lambda: GaussianPrior(2.5), ValueError, r"latent_dim must be an integer >= 1, got 2\.5")
-bad(A, "prior: KL of latents with NaN", lambda: make_prior("gauss", 2).kl(th.zeros(4, 2), th.zeros(4, 1)), ValueError,
+bad(A, "prior: KL with a logvar unlike mu", lambda: make_prior("gauss", 2).kl(th.zeros(4, 2), th.zeros(4, 1)), ValueError,
     r"logvar must have the shape of mu \(4, 2\), got \(4, 1\)")  # fmt: skip
 
 # ----------------------------------------------------------------------------------------- DPMM and deep clustering

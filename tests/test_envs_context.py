@@ -21,25 +21,12 @@ import melts_envs  # noqa: F401  (registers the ids)
 from sb3_melts import SACMelts
 from sb3_melts.common.wrappers import ContextLayout, ContextObservation, VecContextObservation, add_vec_context
 
+from melts_tiny import TINY
+
 pytestmark = [
     pytest.mark.filterwarnings("ignore:.*Box .*infinity"),
     pytest.mark.filterwarnings("ignore:.*is different from the unwrapped version"),
 ]
-
-TINY = dict(
-    learning_starts=30,
-    train_freq=20,
-    gradient_steps=4,
-    batch_size=16,
-    buffer_size=1000,
-    context_size=4,
-    latent_dim=3,
-    task_inference_kwargs=dict(batch_size=16, ratio=0.5, encoder_hidden_dim=16),
-    policy_kwargs=dict(net_arch=[16, 16]),
-    seed=0,
-    device="cpu",
-)
-
 
 # SB3's default start method (forkserver) takes ~10 s per SubprocVecEnv here; the wrapper does not depend on it
 SUBPROC = dict(start_method="fork") if "fork" in multiprocessing.get_all_start_methods() else {}
@@ -179,7 +166,7 @@ def test_replay_buffer_windows_equal_the_acting_windows_of_the_vec_wrapper():
     recorder = Recorder(VecContextObservation(make_vec_env("MeltsPoint-v0", n_envs=2, seed=3), 4))
     model = SACMelts("MlpPolicy", recorder, **TINY)
     assert model.env is recorder  # the window in the chain is found: nothing added on top
-    model.learn(120)
+    model.learn(160)  # 80 steps of each env (collected in train_freq chunks)
     layout, buffer = ContextLayout(4, 2, 4), model.replay_buffer
     n_checked = 0
     for slot in range(buffer.size()):
@@ -193,7 +180,7 @@ def test_replay_buffer_windows_equal_the_acting_windows_of_the_vec_wrapper():
             np.testing.assert_array_equal(masks[1:], next_obs[layout.mask_slice])
             np.testing.assert_allclose(contexts[1:], next_obs[layout.window_slice].reshape(4, -1), atol=1e-6)
             n_checked += 1
-    assert n_checked == 120 and set(recorder.terminal[49]) == {0, 1}  # the episode ends (step 50) were checked
+    assert n_checked == 160 and set(recorder.terminal[49]) == {0, 1}  # the episode ends (step 50) were checked
 
 
 def test_vec_normalize_without_obs_normalisation_around_the_vec_wrapper():
