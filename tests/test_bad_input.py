@@ -404,6 +404,15 @@ def _(tmp: Path) -> None:
     tiny(DummyVecEnv(envs)).learn(30)
 
 
+@case(A, "decoders whose weights turned NaN (diverged) during learn", ValueError,
+      r"The task-inference loss is nan after task-inference step 2: the encoder or the decoders have diverged")  # fmt: skip
+def _(tmp: Path) -> None:
+    model = tiny()
+    with th.no_grad():
+        next(model.task_inference.reward_decoder.parameters()).fill_(NAN)
+    model.learn(100)
+
+
 bad(A, "predict on a vector of another size", lambda: trained().predict(np.zeros(7, np.float32)), ValueError,
     "Unexpected observation shape")  # fmt: skip
 bad(A, "HerReplayBuffer", lambda: tiny(replay_buffer_class=HerReplayBuffer), ValueError,
