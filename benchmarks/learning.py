@@ -58,7 +58,7 @@ LABELS = {
 }
 
 
-def run_one(env_key: str, algo: str, seed: int, steps: int | None, log_folder: str) -> dict:
+def run_one(env_key: str, algo: str, seed: int, steps: int | None, log_folder: str, reuse_only: bool = False) -> dict | None:
     env_id, conf = ENVS[env_key]
     cmd = [
         sys.executable,
@@ -73,6 +73,9 @@ def run_one(env_key: str, algo: str, seed: int, steps: int | None, log_folder: s
     if found is not None:
         print(f"  {env_key:6s} {algo:12s} seed {seed}: reused ({float(found['rows'][-1]['return_mean']):.2f})", flush=True)
         return {"env": env_key, "algo": algo, "seed": seed, **found}
+    if reuse_only:
+        print(f"  {env_key:6s} {algo:12s} seed {seed}: missing (not run: --reuse-only)", flush=True)
+        return None
     shutil.rmtree(os.path.join(log_folder, env_key, f"seed{seed}", algo), ignore_errors=True)
     os.makedirs(os.path.join(log_folder, env_key, f"seed{seed}"), exist_ok=True)
     log_path = os.path.join(log_folder, env_key, f"seed{seed}", f"{algo}.log")
@@ -153,15 +156,16 @@ def _f(row: dict, key: str) -> float:
 def summarise(results: list[dict], env_key: str, algos: list[str]) -> tuple[list[str], dict[str, tuple[float, float]]]:
     env_id = ENVS[env_key][0]
     by_algo = {a: [r for r in results if r["env"] == env_key and r["algo"] == a] for a in algos}
+    algos = [a for a in algos if by_algo[a]]
     first = next(r for r in results if r["env"] == env_key)
     base_tasks = [c.split("/", 1)[1] for c in first["rows"][-1] if c.startswith("return/")]
     lines = [
         f"### {env_id}",
         "",
-        f"Final zero-shot return on the test tasks after {int(_f(by_algo[algos[0]][0]['rows'][-1], 'timesteps'))} env steps "
-        f"(mean and 95 % Student-t interval over {len(by_algo[algos[0]])} seeds; per base task: mean over seeds).",
+        f"Final zero-shot return on the test tasks after {int(_f(first['rows'][-1], 'timesteps'))} env steps "
+        "(mean and 95 % Student-t interval over the seeds of each row; per base task: mean over seeds).",
         "",
-        "| algorithm | zero-shot return | per seed | "
+        "| algorithm | zero-shot return | seeds: return | "
         + " | ".join(base_tasks)
         + " | final K | ARI | NMI | wall time per run | CPU time per run |",
         "|---|---:|---|" + "---:|" * len(base_tasks) + "---:|---:|---:|---:|---:|",
@@ -179,8 +183,9 @@ def summarise(results: list[dict], env_key: str, algos: list[str]) -> tuple[list
         k_text = "-" if all(math.isnan(k) for k in ks) else ", ".join(str(int(k)) for k in ks)
         ari = "-" if all(math.isnan(a) for a in aris) else f"{np.nanmean(aris):.2f}"
         nmi = "-" if all(math.isnan(a) for a in nmis) else f"{np.nanmean(nmis):.2f}"
+        per_seed = ", ".join(f"{run['seed']}: {value:.1f}" for run, value in zip(runs, finals, strict=True))
         lines.append(
-            f"| {LABELS[algo]} | **{mean:.2f}** ± {half:.2f} | {', '.join(f'{v:.1f}' for v in finals)} | "
+            f"| {LABELS[algo]} | **{mean:.2f}** ± {half:.2f} | {per_seed} | "
             + " | ".join(f"{v:.1f}" for v in per_base)
             + f" | {k_text} | {ari} | {nmi} | {np.mean([r['wall_s'] for r in runs]):.0f} s"
             + f" | {np.nanmean([r['cpu_s'] for r in runs]):.0f} s |"
@@ -303,6 +308,9 @@ def main() -> None:
     )
     parser.add_argument("--log-folder", default=os.path.join(ROOT, "logs", "bench_learning"))
     parser.add_argument("--out", default=os.path.join(ROOT, "benchmarks", "results"))
+    parser.add_argument(
+        "--reuse-only", action="store_true", help="summarise the finished runs found; start none (missing ones are listed)"
+    )
     args = parser.parse_args()
     steps = {}
     for item in args.steps:
@@ -320,7 +328,9 @@ def main() -> None:
     ]
     print(f"{len(jobs)} runs, {args.jobs} at a time; logs under {args.log_folder}", flush=True)
     with ThreadPoolExecutor(max_workers=args.jobs) as pool:
-        results = list(pool.map(lambda job: run_one(*job, steps.get(job[0]), args.log_folder), jobs))
+        found = list(pool.map(lambda job: run_one(*job, steps.get(job[0]), args.log_folder, args.reuse_only), jobs))
+    results = [r for r in found if r is not None]
+    missing = [job for job, r in zip(jobs, found, strict=True) if r is None]
     total = time.time() - started
 
     from sb3_melts.plot import make_plots
@@ -328,7 +338,8 @@ def main() -> None:
     figures_dir = os.path.join(args.out, "learning")
     os.makedirs(figures_dir, exist_ok=True)
     figures = []
-    for env_key in args.envs:
+    envs = [e for e in args.envs if any(r["env"] == e for r in results)]
+    for env_key in envs:
         figures += make_plots([os.path.join(args.log_folder, env_key)], figures_dir, tsne=True)
 
     cpu = platform.processor() or platform.machine()
@@ -351,10 +362,12 @@ def main() -> None:
         "- metric: the mean undiscounted return of one deterministic zero-shot episode per test task (the paper's protocol),"
         " at the last evaluation; K, ARI and NMI are those of the DPMM clusters of the latent means against the true base "
         "tasks at that evaluation",
+        "- missing runs (not started with --reuse-only): "
+        + (", ".join(f"{e} {a} seed {s}" for e, a, s in missing) if missing else "none"),
         "",
     ]
     verdicts = []
-    for env_key in args.envs:
+    for env_key in envs:
         table, means = summarise(results, env_key, [a for a in args.algos if a != "sac_oracle" or env_key in oracle_envs])
         lines += [*table, ""]
         text = f"**{ENVS[env_key][0]}**: {verdict(means)}"
