@@ -1,0 +1,118 @@
+"""
+Task self-discovery of finished MELTS-DPMM runs: the final model's DPMM clusters against the true base tasks.
+
+For each ``train.py`` run folder given (or found below a folder) whose algorithm has a DPMM prior, the final model
+(``<EnvId>.zip``) is loaded and scored on:
+
+- train-task windows: one deterministic episode on every train task, 800 windows spread evenly over those episodes
+  (the windows the DPMM was fitted on come from the train tasks, as in the paper's Fig. 15; a run folder keeps no
+  replay buffer, so the windows come from fresh episodes of the final policy rather than from the buffer);
+- test-task windows: the same on every test task (the zero-shot evaluation's latents, ``dpmm_ari`` in eval.csv).
+
+Reported per run: the DPMM's K, the clusters holding at least 1 % of its weight, and per protocol the clusters the
+points use, ARI and NMI. Writes ``benchmarks/results/discovery.md``.
+
+Usage::
+
+    python benchmarks/discovery.py logs/bench_learning/dir
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import glob
+import importlib
+import os
+import sys
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+
+import melts_envs  # noqa: F401  (registers the suites)
+from sb3_melts.common.evaluation import clustering_scores, evaluate_tasks
+from sb3_melts.common.wrappers import ContextObservation
+from sb3_melts.cli.experiment import ALGO_SPECS
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def score_run(run_dir: str, n_points: int = 800, seed: int = 0) -> dict:
+    """The DPMM's K and both protocols' scores for one run folder (see the module docstring)."""
+    env_id = os.path.basename(run_dir).rsplit("_", 1)[0]
+    algo = os.path.basename(os.path.dirname(run_dir))
+    spec = ALGO_SPECS[algo]
+    cls = getattr(importlib.import_module(spec.module), spec.class_name)
+    model = cls.load(os.path.join(run_dir, f"{env_id}.zip"), device="cpu")
+    weights = np.asarray(model.prior.weights, dtype=np.float64)
+    out = {"run": run_dir, "K": int(model.prior.n_components), "K_1pct": int(np.sum(weights >= 0.01))}
+    for split in ("train", "test"):
+        envs = [ContextObservation(gym.make(env_id, split=split), model.context_size) for _ in range(8)]
+        tasks = list(envs[0].unwrapped.tasks(split))
+        result = evaluate_tasks(model, envs[0], tasks=tasks, seed=seed, latent_points=n_points, parallel_envs=envs)
+        ari, nmi = clustering_scores(result.latent_base_task_ids, result.latent_clusters)
+        out[split] = {
+            "n": len(result.latent_clusters),
+            "K_used": len(np.unique(result.latent_clusters)),
+            "ari": ari,
+            "nmi": nmi,
+            "return": result.mean,
+        }
+    return out
+
+
+def find_runs(paths: list[str]) -> list[str]:
+    """Run folders (``.../<algo>/<EnvId>_<n>`` holding ``<EnvId>.zip``) of DPMM algorithms at or below ``paths``."""
+    runs = []
+    for path in paths:
+        for zip_path in sorted(glob.glob(os.path.join(path, "**", "*.zip"), recursive=True)):
+            run_dir = os.path.dirname(zip_path)
+            env_id = os.path.basename(run_dir).rsplit("_", 1)[0]
+            algo = os.path.basename(os.path.dirname(run_dir))
+            spec = ALGO_SPECS.get(algo)
+            if os.path.basename(zip_path) == f"{env_id}.zip" and spec is not None and spec.prior == "dpmm":
+                runs.append(run_dir)
+    return runs
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__.split("::")[0].strip(), formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("paths", nargs="+", help="run folders or folders above them")
+    parser.add_argument("--points", type=int, default=800, help="windows per protocol")
+    parser.add_argument("--out", default=os.path.join(ROOT, "benchmarks", "results", "discovery.md"))
+    args = parser.parse_args()
+    th.set_num_threads(1)
+    runs = find_runs(args.paths)
+    if not runs:
+        parser.error(f"no finished DPMM runs (<algo>/<EnvId>_<n>/<EnvId>.zip) under {args.paths}")
+    lines = [
+        "# Task self-discovery of finished MELTS-DPMM runs",
+        "",
+        f"- command: `python benchmarks/discovery.py {' '.join(sys.argv[1:])}`",
+        f"- date: {datetime.datetime.now().strftime('%Y-%m-%d %H:%M')}; torch {th.__version__}, CPU",
+        f"- {args.points} windows per protocol, spread evenly over one deterministic episode per task of the split",
+        "",
+        "| run | K | K (weight >= 1 %) | train windows: K used, ARI, NMI | test windows: K used, ARI, NMI | test return |",
+        "|---|---:|---:|---|---|---:|",
+    ]
+    for run_dir in runs:
+        s = score_run(run_dir, args.points)
+        tr, te = s["train"], s["test"]
+        lines.append(
+            f"| {os.path.relpath(run_dir, os.path.commonpath(runs) if len(runs) > 1 else os.path.dirname(run_dir))} "
+            f"| {s['K']} | {s['K_1pct']} | {tr['K_used']}, {tr['ari']:.2f}, {tr['nmi']:.2f} "
+            f"| {te['K_used']}, {te['ari']:.2f}, {te['nmi']:.2f} | {te['return']:.1f} |"
+        )
+        print(lines[-1], flush=True)
+    os.makedirs(os.path.dirname(args.out), exist_ok=True)
+    with open(args.out, "w") as file:
+        file.write("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    print(f"Wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
