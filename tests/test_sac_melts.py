@@ -68,6 +68,23 @@ def test_defaults_are_the_cpu_learning_setting() -> None:
     )
 
 
+def test_default_reconstruction_rows_follow_the_reconstruction() -> None:
+    """17 episode rows by default; window reconstruction (which has no rows to choose) needs no extra setting, and
+    rows given with it are still refused."""
+    window = SACMelts(
+        "MlpPolicy", "MeltsPoint-v0", device="cpu", buffer_size=1000, task_inference_kwargs=dict(reconstruction="window")
+    )
+    assert window.task_inference_settings.reconstruction_rows is None
+    with pytest.raises(ValueError, match="reconstruction_rows.*needs reconstruction='episode'"):
+        SACMelts(
+            "MlpPolicy",
+            "MeltsPoint-v0",
+            device="cpu",
+            buffer_size=1000,
+            task_inference_kwargs=dict(reconstruction="window", reconstruction_rows=5),
+        )
+
+
 def test_reference_preset() -> None:
     model = SACMelts("MlpPolicy", "MeltsPoint-v0", device="cpu", **presets.merge(presets.REFERENCE, dict(buffer_size=1000)))
     assert model.policy.net_arch == [300, 300, 300]

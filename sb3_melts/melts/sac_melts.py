@@ -24,7 +24,8 @@ MELTS_PARAMETERS_DOC = """
         :class:`~sb3_melts.melts.settings.TaskInferenceSettings`): ``batch_size`` (256), ``ratio`` (task-inference
         steps per gradient step, 1/8), ``lr`` (3e-4), ``encoder_hidden_dim`` (64), ``state_decoder_arch``,
         ``reward_decoder_arch``, ``reconstruction`` (``"episode"``), ``max_reconstruction_steps``,
-        ``reconstruction_rows`` (17), ``decode_chunk_rows``, ``state_loss_weight``, ``reward_loss_weight``, ``kl_weight``,
+        ``reconstruction_rows`` (17 with episode reconstruction), ``decode_chunk_rows``, ``state_loss_weight``,
+        ``reward_loss_weight``, ``kl_weight``,
         ``recency``, ``sac_context``, ``next_context``, ``weight_init``, ``context_encoder_class``
     :param prior_kwargs: when the DPMM is refitted and its settings (see
         :class:`~sb3_melts.melts.settings.PriorSettings`): ``fit_start`` (20,000 env steps), ``fit_interval``

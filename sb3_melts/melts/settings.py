@@ -23,6 +23,9 @@ SacContext = Literal["sample", "mean"]
 NextContext = Literal["shifted", "exact", "same"]
 SAC_CONTEXTS: tuple[str, ...] = get_args(SacContext)
 NEXT_CONTEXTS: tuple[str, ...] = get_args(NextContext)
+#: episode transitions decoded per window by default: the 3-seed CheetahDir setting of docs/learning.md, about 12x
+#: less decoder work than a 200-step episode with the same per-window mean error in expectation
+AUTO_RECONSTRUCTION_ROWS = 17
 
 
 @dataclasses.dataclass(frozen=True)
@@ -43,7 +46,8 @@ class TaskInferenceSettings:
     :param max_reconstruction_steps: cap on the episode length reconstructed (default: the longest episode seen)
     :param reconstruction_rows: with ``reconstruction="episode"``, decode this many of the episode's transitions per
         window, drawn uniformly without replacement at each step (an unbiased estimate of the same per-window mean
-        error); ``None``: all of them, as the reference
+        error); ``None``: all of them, as the reference; ``"auto"`` (the default): 17 with ``reconstruction="episode"``,
+        and nothing to set with ``"window"``
     :param decode_chunk_rows: decode at most about this many target rows at a time (whole windows per chunk),
         accumulating the gradients: the same step with the activations of one chunk alive (a reference step decodes
         4,096 x 200 rows: 5 GB in one pass, 1.5 GB in chunks). ``None``: one pass
@@ -71,7 +75,7 @@ class TaskInferenceSettings:
     reward_decoder_arch: list[int] | None = None
     reconstruction: Reconstruction = "episode"
     max_reconstruction_steps: int | None = None
-    reconstruction_rows: int | None = 17
+    reconstruction_rows: int | Literal["auto"] | None = "auto"
     decode_chunk_rows: int | None = 32_768
     state_loss_weight: float = 1.0 / 3.0
     reward_loss_weight: float = 1.0 / 3.0
@@ -84,6 +88,9 @@ class TaskInferenceSettings:
 
     def __post_init__(self) -> None:
         name = "task_inference_kwargs"
+        if self.reconstruction_rows == "auto":
+            rows = AUTO_RECONSTRUCTION_ROWS if self.reconstruction == "episode" else None
+            object.__setattr__(self, "reconstruction_rows", rows)
         fields: dict[str, Callable[[str, Any], Any]] = {
             "batch_size": check_int,
             "ratio": lambda n, v: check_float(n, v, minimum=0.0),
