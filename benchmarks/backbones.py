@@ -40,8 +40,7 @@ def main() -> None:
     lines = [
         "# MELTS on each backbone vs the backbone without context (MeltsPoint-v0)",
         "",
-        f"Command: `python benchmarks/backbones.py --algos {' '.join(args.algos)} --seeds "
-        f"{' '.join(map(str, args.seeds))}`  ",
+        f"Command: `python benchmarks/backbones.py --algos {' '.join(args.algos)} --seeds {' '.join(map(str, args.seeds))}`  ",
         f"Date: {datetime.datetime.now().isoformat(timespec='minutes')}  ",
         f"Machine: {platform.machine()}, {os.cpu_count()} CPU cores (shared with other jobs), {args.jobs} runs at a time  ",
         "Config: `configs/point_cpu.yml` for every algorithm (the baselines set the MELTS-only settings aside). Final "

@@ -323,9 +323,7 @@ def main() -> None:
 
     started = time.time()
     oracle_envs = args.envs if args.oracle_envs is None else args.oracle_envs
-    jobs = [
-        (e, a, s) for e in args.envs for s in args.seeds for a in args.algos if a != "sac_oracle" or e in oracle_envs
-    ]
+    jobs = [(e, a, s) for e in args.envs for s in args.seeds for a in args.algos if a != "sac_oracle" or e in oracle_envs]
     print(f"{len(jobs)} runs, {args.jobs} at a time; logs under {args.log_folder}", flush=True)
     with ThreadPoolExecutor(max_workers=args.jobs) as pool:
         found = list(pool.map(lambda job: run_one(*job, steps.get(job[0]), args.log_folder, args.reuse_only), jobs))

@@ -86,8 +86,10 @@ def test_bad_input(y_true, y_pred, match):
 
 @pytest.mark.parametrize(
     ("y_true", "match"),
-    [(np.array(["a", 1], dtype=object), "y_true mixes label types that cannot be ordered \\(int, str\\)"),
-     ([None, None], "y_true mixes label types that cannot be ordered \\(NoneType\\)")],
+    [
+        (np.array(["a", 1], dtype=object), "y_true mixes label types that cannot be ordered \\(int, str\\)"),
+        ([None, None], "y_true mixes label types that cannot be ordered \\(NoneType\\)"),
+    ],
 )
 def test_unorderable_labels_are_a_clear_type_error(y_true, match):
     for fn in (unsupervised_accuracy, many_to_one_accuracy, nmi, ari, clustering_scores):

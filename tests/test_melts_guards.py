@@ -20,6 +20,7 @@ from sb3_melts.task_inference.numpy_encoder import NumpyEncoderStream, NumpyTask
 
 from melts_tiny import TINY, tiny
 
+
 # ---------------------------------------------------------------------------------------------- one acting interface
 class MeanPoolEncoder(nn.Module):
     """A context encoder of another kind: an MLP on each row, averaged over the real rows (no GRU, no numpy mirror)."""

@@ -19,6 +19,7 @@ from sb3_melts.melts import presets
 
 from melts_tiny import TINY, tiny
 
+
 class NoTaskEnv(gym.Env):
     """A plain continuous env whose info has no task: MELTS still runs (the task is only for diagnostics)."""
 
@@ -75,7 +76,7 @@ def test_default_reconstruction_rows_follow_the_reconstruction() -> None:
         "MlpPolicy", "MeltsPoint-v0", device="cpu", buffer_size=1000, task_inference_kwargs=dict(reconstruction="window")
     )
     assert window.task_inference_settings.reconstruction_rows is None
-    with pytest.raises(ValueError, match="reconstruction_rows.*needs reconstruction='episode'"):
+    with pytest.raises(ValueError, match=r"reconstruction_rows.*needs reconstruction='episode'"):
         SACMelts(
             "MlpPolicy",
             "MeltsPoint-v0",

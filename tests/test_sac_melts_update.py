@@ -13,6 +13,7 @@ from sb3_melts.common.latent_buffer import LatentReplayView
 
 from melts_tiny import tiny
 
+
 def hand_written_sac_update(model: SACMelts, gradient_steps: int, batch_size: int) -> None:
     """
     The SAC step SACMelts ran before it used SB3's own ``train()``: SB3's loop copied, with z and z' concatenated

@@ -29,4 +29,3 @@ __all__ = [
     "read_idx",
     "write_idx",
 ]
-

@@ -53,9 +53,7 @@ class ImageDataset:
         if self.labels is not None:
             labels = np.asarray(self.labels)
             if labels.ndim != 1 or labels.shape[0] != images.shape[0]:
-                raise ValueError(
-                    f"labels must have shape ({images.shape[0]},) to match the images, got {labels.shape}"
-                )
+                raise ValueError(f"labels must have shape ({images.shape[0]},) to match the images, got {labels.shape}")
             if labels.dtype.kind not in "iu":
                 if labels.dtype.kind == "f" and np.all(np.isfinite(labels)) and np.all(labels == np.round(labels)):
                     labels = labels.astype(np.int64)

@@ -132,8 +132,10 @@ def class_schedule(
     """
     if len(switch_epochs) != len(class_counts) - 1:
         raise ValueError(f"need {len(class_counts) - 1} switch epochs for {len(class_counts)} stages, got {switch_epochs}")
-    if len(set(switch_epochs)) != len(switch_epochs) or list(switch_epochs) != sorted(switch_epochs) or (
-        switch_epochs and not 0 < switch_epochs[0]
+    if (
+        len(set(switch_epochs)) != len(switch_epochs)
+        or list(switch_epochs) != sorted(switch_epochs)
+        or (switch_epochs and not 0 < switch_epochs[0])
     ):
         raise ValueError(
             f"switch_epochs must be strictly increasing and > 0 (every stage lasts an epoch), got {switch_epochs}"

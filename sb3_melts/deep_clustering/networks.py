@@ -126,7 +126,12 @@ class ConvVAE(nn.Module):
         self.latent_dim = int(latent_dim)
         self.encoder = ConvEncoder(self.image_shape, latent_dim, channels, hidden_dim)  # type: ignore[arg-type]
         self.decoder = ConvDecoder(
-            self.image_shape, latent_dim, self.encoder.feature_shape, channels, hidden_dim, output_range  # type: ignore[arg-type]
+            self.image_shape,
+            latent_dim,
+            self.encoder.feature_shape,
+            channels,
+            hidden_dim,
+            output_range,  # type: ignore[arg-type]
         )
 
     def encode(self, x: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
