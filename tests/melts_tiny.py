@@ -14,6 +14,7 @@ TINY: dict[str, Any] = dict(
     buffer_size=1000,
     context_size=4,
     latent_dim=3,
+    prior="gauss",  # the constructor's default is "dpmm"; the tests that need it ask for it
     task_inference_kwargs=dict(batch_size=32, ratio=0.25, encoder_hidden_dim=16),
     policy_kwargs=dict(net_arch=[16, 16]),
     seed=0,

@@ -51,7 +51,7 @@ def test_learn_logs_task_inference_next_to_sac() -> None:
 def test_defaults_are_the_cpu_learning_setting() -> None:
     model = SACMelts("MlpPolicy", "MeltsPoint-v0", device="cpu", buffer_size=1000)
     assert model.policy.net_arch == [256, 256]
-    assert model.ent_coef == "auto"
+    assert model.ent_coef == "auto" and model.prior_name == "dpmm"
     settings = model.task_inference_settings
     assert (model.gamma, model.tau, model.batch_size, settings.batch_size) == (0.99, 0.005, 256, 256)
     assert (model.train_freq.frequency, model.gradient_steps, model.learning_starts) == (2, 1, 2000)

@@ -18,7 +18,9 @@ from sb3_melts.melts.policies import MeltsPolicy
 MELTS_PARAMETERS_DOC = """
     :param context_size: number of transitions n_w in the window (the reference: 16)
     :param latent_dim: dimension of z (the reference: 8)
-    :param prior: ``"gauss"`` (N(0, I), MELTS-Gauss) or ``"dpmm"`` (Dirichlet process mixture, MELTS-DPMM)
+    :param prior: ``"dpmm"`` (Dirichlet process mixture, MELTS-DPMM; the default: as good as N(0, I) in return at the
+        same CPU time on MeltsCheetahDir-v0 and MeltsPoint-v0, and it finds the base tasks, ``docs/learning.md``) or
+        ``"gauss"`` (N(0, I), MELTS-Gauss)
     :param kl_assignment: with ``prior="dpmm"``: ``"soft"`` (eq. 29) or ``"hard"`` (eq. 28)
     :param task_inference_kwargs: settings of the task inference, by name (a key left out keeps its default; see
         :class:`~sb3_melts.melts.settings.TaskInferenceSettings`): ``batch_size`` (256), ``ratio`` (task-inference
@@ -127,7 +129,7 @@ class SACMelts(MeltsAlgorithm, SAC):
         device: th.device | str = "auto",
         context_size: int = 16,
         latent_dim: int = 8,
-        prior: PriorName = "gauss",
+        prior: PriorName = "dpmm",
         kl_assignment: KLAssignment = "soft",
         task_inference_kwargs: dict[str, Any] | None = None,
         prior_kwargs: dict[str, Any] | None = None,

@@ -68,7 +68,7 @@ class TQCMelts(MeltsAlgorithm, TQC):
         device: th.device | str = "auto",
         context_size: int = 16,
         latent_dim: int = 8,
-        prior: PriorName = "gauss",
+        prior: PriorName = "dpmm",
         kl_assignment: KLAssignment = "soft",
         task_inference_kwargs: dict[str, Any] | None = None,
         prior_kwargs: dict[str, Any] | None = None,
