@@ -144,10 +144,10 @@ def test_github_slugs_of_numbered_headings() -> None:
         ("values from shared/" + "reference/x.md", "shared reference folder"),
         ("data in /" + "work/main/logs", "absolute path"),
         ("as the note says (\u00a7" + "3)", "bare numbered section"),
-        ("see docs/reference.md#99-no-such-section", "no heading with anchor #99-no-such-section"),
+        ("see docs/reference.md" + "#99-no-such-section", "no heading with anchor #99-no-such-section"),
         ("see [the paper](../../paper.pdf)", "points outside the repository"),
         ("see [envs](docs/nope.md)", "does not exist"),
-        ("see [dpmm](docs/reference.md#3-dpmm-setting)", "no heading with anchor #3-dpmm-setting"),
+        ("see [dpmm](docs/reference.md" + "#3-dpmm-setting)", "no heading with anchor #3-dpmm-setting"),
     ],
 )
 def test_each_kind_of_bad_citation_is_reported(tmp_path: Path, line: str, expected: str) -> None:
