@@ -18,8 +18,9 @@ from sb3_melts.melts.policies import MeltsPolicy
 MELTS_PARAMETERS_DOC = """
     :param context_size: number of transitions n_w in the window (the reference: 16)
     :param latent_dim: dimension of z (the reference: 8)
-    :param prior: ``"dpmm"`` (Dirichlet process mixture, MELTS-DPMM; the default: as good as N(0, I) in return at the
-        same CPU time on MeltsCheetahDir-v0 and MeltsPoint-v0, and it finds the base tasks, ``docs/learning.md``) or
+    :param prior: ``"dpmm"`` (Dirichlet process mixture, MELTS-DPMM; the default: within the seeds' spread of N(0, I) in
+        return at the same CPU time on MeltsCheetahDir-v0 and MeltsPoint-v0, and it finds the base tasks,
+        ``docs/learning.md``) or
         ``"gauss"`` (N(0, I), MELTS-Gauss)
     :param kl_assignment: with ``prior="dpmm"``: ``"soft"`` (eq. 29) or ``"hard"`` (eq. 28)
     :param task_inference_kwargs: settings of the task inference, by name (a key left out keeps its default; see
