@@ -118,10 +118,11 @@ def _finished(run_dir: str, steps: int | None) -> dict | None:
         if not complete:
             return None
     else:
+        n_rows = len(rows)
         rows = [row for row in rows if int(float(row["timesteps"])) <= steps]
         if not rows or int(float(rows[-1]["timesteps"])) != steps:
             return None
-        complete = complete and len(rows) == sum(1 for _ in open(path)) - 1
+        complete = complete and len(rows) == n_rows  # finished at this budget, not a longer run read in part
     wall = float(rows[-1]["time_s"])  # training + evaluation time, without the process start
     cpu = math.nan
     if complete:
