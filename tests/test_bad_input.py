@@ -413,6 +413,24 @@ def _(tmp: Path) -> None:
     model.learn(100)
 
 
+@case(A, "an encoder whose weights turned NaN, at the next collection", ValueError,
+      r"non-finite latents .*its parameters \['context_encoder\.gru\.weight_ih_l0'\] are not finite")  # fmt: skip
+def _(tmp: Path) -> None:
+    model = trained()
+    with th.no_grad():
+        model.task_inference.context_encoder.gru.weight_ih_l0.fill_(NAN)
+    model.learn(20, reset_num_timesteps=False)
+
+
+@case(A, "predict on an observation holding NaN", ValueError,
+      r"An observation given to the policy holds NaN or inf .* fix the env")  # fmt: skip
+def _(tmp: Path) -> None:
+    model = trained()
+    obs = np.zeros(model.observation_space.shape, np.float32)
+    obs[0] = NAN
+    model.predict(obs)
+
+
 bad(A, "predict on a vector of another size", lambda: trained().predict(np.zeros(7, np.float32)), ValueError,
     "Unexpected observation shape")  # fmt: skip
 bad(A, "HerReplayBuffer", lambda: tiny(replay_buffer_class=HerReplayBuffer), ValueError,
@@ -550,9 +568,14 @@ def _(tmp: Path) -> None:
     SACMelts.load(tmp / "bad.zip")
 
 
-@case(L, "a model file that does not exist", ValueError, r"nope\.zip is not an intact saved model .*FileNotFoundError")
+@case(L, "a model file that does not exist", FileNotFoundError, r"No saved model at \S*nope\.zip$")
 def _(tmp: Path) -> None:
     SACMelts.load(tmp / "nope.zip")
+
+
+@case(L, "a model path without .zip that does not exist", FileNotFoundError, r"No saved model at \S*nope nor at \S*nope\.zip$")
+def _(tmp: Path) -> None:
+    SACMelts.load(tmp / "nope")
 
 
 @case(L, "a truncated model zip (killed while writing)", ValueError, r"half\.zip is not an intact saved model")

@@ -185,6 +185,26 @@ class TaskLatents:
         :param deterministic: use the mean latent
         :return: (B, obs_dim + latent_dim) ``[s, z]``
         """
+        out = self._acting_input(observation, deterministic)
+        if not bool(th.isfinite(out[:, self.layout.obs_dim :]).all()):
+            # without this the actor's Normal fails inside torch on a NaN mean, naming neither the cause nor the fix
+            raise ValueError(self._non_finite_latent_reason(observation))
+        return out
+
+    def _non_finite_latent_reason(self, observation: th.Tensor) -> str:
+        if not bool(th.isfinite(observation).all()):
+            return (
+                "An observation given to the policy holds NaN or inf (in s or in its context window), so its task "
+                "latent is not finite: fix the env (learn() refuses such transitions unless check_finite=False)"
+            )
+        bad = [name for name, p in self.model.named_parameters() if not bool(th.isfinite(p).all())]
+        return (
+            "The task encoder gives non-finite latents (NaN or inf) for finite windows: "
+            + (f"its parameters {bad[:4]} are not finite" if bad else "its output overflows")
+            + "; the task-inference model has diverged (lower its learning rates) or was loaded with bad weights"
+        )
+
+    def _acting_input(self, observation: th.Tensor, deterministic: bool) -> th.Tensor:
         mirror = self.mirror
         if mirror is None:
             return self.augment(observation, deterministic)

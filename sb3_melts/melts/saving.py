@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import json
+import os
 import pathlib
 import pickle
 import zipfile
@@ -27,8 +28,14 @@ def read_saved_data(path: str | pathlib.Path | io.BufferedIOBase) -> dict[str, A
 
     :param path: a model zip (``.zip`` is added when missing, as SB3 does) or an open binary file (rewound after)
     :return: the data entries (values SB3 could not write as JSON stay in their serialized form)
+    :raises FileNotFoundError: naming the paths tried, when there is no such file
     :raises ValueError: naming the path, for a file that is not an intact model zip
     """
+    if isinstance(path, (str, pathlib.Path)):
+        tried = [str(path)] if str(path).endswith(".zip") else [str(path), f"{path}.zip"]
+        if not any(os.path.exists(candidate) for candidate in tried):
+            # SB3's open_path would add a second ".zip" to a missing "x.zip" and name that file only
+            raise FileNotFoundError(f"No saved model at {' nor at '.join(tried)}")
     try:
         if isinstance(path, (str, pathlib.Path)):
             with open_path(path, "r", verbose=0, suffix="zip") as file:
