@@ -362,6 +362,30 @@ class MeltsReplayBuffer(ReplayBuffer):
         ages, env_inds = self._recency.sample_points(self.rng, batch_size, self.size(), self.n_envs)
         return (self.pos - 1 - ages) % self.buffer_size, env_inds
 
+    def sample_recent_windows(self, count: int, newest: int, min_context: int = 0) -> tuple[th.Tensor, th.Tensor]:
+        """
+        Windows of up to ``count`` points drawn uniformly without replacement among the newest ``newest`` rows of every
+        env column, keeping only points whose window holds at least ``min_context`` real transitions (all of them when
+        fewer qualify), from the buffer's generator.
+
+        :param count: number of windows
+        :param newest: how many of the newest rows per env column the points come from
+        :param min_context: least number of real transitions in a window
+        :return: windows (M, context_size, row_dim) and their masks (M, context_size), M <= count
+        """
+        n = min(int(newest), self.size())
+        ages = np.arange(n)
+        slots = (self.pos - 1 - ages) % self.buffer_size
+        # a window holds the transitions of its episode before p that are still stored (none across the ring seam)
+        real = np.minimum(self.episode_steps[slots], self.context_size)
+        real = np.minimum(real, (self.size() - 1 - ages)[:, None])
+        eligible = np.flatnonzero((real >= min_context).reshape(-1))
+        if len(eligible) > count:
+            eligible = np.sort(self.rng.choice(eligible, size=count, replace=False))
+        rows, env_inds = np.divmod(eligible, self.n_envs)
+        contexts, valid = self._window_of(slots[rows], env_inds)
+        return self.to_torch(contexts, copy=False), self.to_torch(valid.astype(np.float32), copy=False)
+
     def sample_task_inference(
         self,
         batch_size: int,

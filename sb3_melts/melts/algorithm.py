@@ -219,6 +219,7 @@ class MeltsAlgorithm(SavingMixin):
             fit_start=prior_settings.fit_start,
             fit_interval=prior_settings.fit_interval,
             fit_n_latents=prior_settings.fit_n_latents,
+            pool_latents=prior_settings.fit_recent is None,
         )
         self.timings: defaultdict[str, float] = defaultdict(float)
 
@@ -348,15 +349,28 @@ class MeltsAlgorithm(SavingMixin):
                 self.logger.record(f"train/{key}", value)  # type: ignore[attr-defined]
             self.logger.record("train/task_inference_steps", learner.n_steps, exclude="tensorboard")  # type: ignore[attr-defined]
         if learner.fit_due(self.num_timesteps):  # type: ignore[attr-defined]
-            start = self.timing_clock()
-            fit = learner.fit_prior(self.num_timesteps)  # type: ignore[attr-defined]
-            self.timings["prior_fit"] += self.timing_clock() - start
-            logger = self.logger  # type: ignore[attr-defined]
-            logger.record("train/n_clusters", fit.n_components)
-            logger.record("train/cluster_weight_max", float(fit.weights[0]))
-            logger.record("train/cluster_weight_min", float(fit.weights[-1]))
-            logger.record("train/cluster_weights", np.array2string(fit.weights, precision=3), exclude=("tensorboard", "csv"))
+            self._fit_prior()
         self.train_backbone(gradient_steps, batch_size)
+
+    def _fit_prior(self) -> None:
+        learner, settings = self.task_learner, self.prior_settings
+        start = self.timing_clock()
+        latents = None
+        if settings.fit_recent is not None:
+            contexts, masks = self.replay_buffer.sample_recent_windows(
+                settings.fit_n_latents, settings.fit_recent, settings.fit_min_context
+            )
+            if len(contexts) < 2:
+                return  # no window has enough context yet: the next train() call tries again
+            with th.no_grad():
+                latents = self.task_inference.sample(self.task_inference.encode(contexts, masks))
+        fit = learner.fit_prior(self.num_timesteps, latents)  # type: ignore[attr-defined]
+        self.timings["prior_fit"] += self.timing_clock() - start
+        logger = self.logger  # type: ignore[attr-defined]
+        logger.record("train/n_clusters", fit.n_components)
+        logger.record("train/cluster_weight_max", float(fit.weights[0]))
+        logger.record("train/cluster_weight_min", float(fit.weights[-1]))
+        logger.record("train/cluster_weights", np.array2string(fit.weights, precision=3), exclude=("tensorboard", "csv"))
 
     def _task_inference_batch(self) -> TaskInferenceBatch:
         settings = self.task_inference_settings

@@ -131,13 +131,21 @@ class PriorSettings:
     :param fit_start: first DPMM fit once this many env steps are done (the reference: epoch 100, 1.6 M steps)
     :param fit_interval: env steps between refits (the reference: once per 16,000-step epoch)
     :param fit_n_latents: fit on the latent samples of the latest task-inference steps, up to this many (the
-        reference: the 4,096 of the last step)
+        reference: the 4,096 of the last step); with ``fit_recent``, the number of recent windows drawn
+    :param fit_recent: ``None`` (the reference): fit on the latents of the latest task-inference steps, whose windows
+        come from the whole buffer (recency-weighted); an int N: at each refit draw ``fit_n_latents`` windows uniformly
+        from the newest N transitions (per env column) and fit their latent samples, so that windows of the policy's
+        early behaviour, which make clusters of their own, do not enter the fit (``docs/dpmm.md``)
+    :param fit_min_context: with ``fit_recent``, draw only windows holding at least this many real transitions (the
+        first steps of an episode carry little or no task information); 0: any window
     :param dpmm_kwargs: keyword arguments of :class:`sb3_melts.dpmm.DPMM` (its defaults are MELTS's)
     """
 
     fit_start: int = 20_000
     fit_interval: int = 10_000
     fit_n_latents: int = 4096
+    fit_recent: int | None = None
+    fit_min_context: int = 0
     dpmm_kwargs: dict[str, Any] | None = None
 
     def __post_init__(self) -> None:
@@ -145,6 +153,15 @@ class PriorSettings:
         object.__setattr__(self, "fit_start", check_int(f"{name}['fit_start']", self.fit_start, minimum=0))
         object.__setattr__(self, "fit_interval", check_int(f"{name}['fit_interval']", self.fit_interval))
         object.__setattr__(self, "fit_n_latents", check_int(f"{name}['fit_n_latents']", self.fit_n_latents, minimum=2))
+        object.__setattr__(self, "fit_recent", check_optional_int(f"{name}['fit_recent']", self.fit_recent, minimum=1))
+        object.__setattr__(
+            self, "fit_min_context", check_int(f"{name}['fit_min_context']", self.fit_min_context, minimum=0)
+        )
+        if self.fit_min_context and self.fit_recent is None:
+            raise ValueError(
+                f"{name}['fit_min_context'] picks the windows drawn for a fit: it needs fit_recent (the latents of the "
+                f"task-inference steps carry no context length), got fit_recent=None"
+            )
         if self.dpmm_kwargs is not None and not isinstance(self.dpmm_kwargs, Mapping):
             raise ValueError(f"{name}['dpmm_kwargs'] must be a dict of DPMM arguments, got {self.dpmm_kwargs!r}")
 

@@ -57,6 +57,8 @@ class TaskInferenceLearner:
     :param fit_start: first prior fit once the caller's step count reaches this
     :param fit_interval: steps of the caller between refits
     :param fit_n_latents: a refit uses the newest this many latents of the latest steps
+    :param pool_latents: keep the latents of the steps for the refits; ``False`` when the caller passes the latents
+        of each refit to :meth:`fit_prior` (``PriorSettings.fit_recent``)
     """
 
     def __init__(
@@ -70,6 +72,7 @@ class TaskInferenceLearner:
         fit_start: int = 1_600_000,
         fit_interval: int = 16_000,
         fit_n_latents: int = 4096,
+        pool_latents: bool = True,
     ) -> None:
         self.model = model
         self.prior = prior
@@ -77,6 +80,7 @@ class TaskInferenceLearner:
         self.decode_chunk_rows = decode_chunk_rows
         self.ratio = float(ratio)
         self.fit_start, self.fit_interval, self.fit_n_latents = fit_start, fit_interval, fit_n_latents
+        self.pool_latents = pool_latents
         # The fused kernel updates all of an optimizer's small tensors in one call: about 3x faster steps on CPU,
         # same update rule. It leaves the parameters' version counters alone, so each step also bumps
         # model.weights_version for the acting stream.
@@ -198,25 +202,30 @@ class TaskInferenceLearner:
 
         :param z: (B, latent_dim) latents of one step
         """
-        if self.prior.name == "gauss":
+        if self.prior.name == "gauss" or not self.pool_latents:
             return
         # stays on the device until a fit needs it (a copy to the host per step would stall a GPU)
         self.latent_pool = th.cat([self.latent_pool, z])[-self.fit_n_latents :]
 
     def fit_due(self, step: int) -> bool:
         """:param step: the caller's step count (env steps); :return: whether the prior is to be refitted now."""
-        if self.prior.name == "gauss" or len(self.latent_pool) == 0 or step < self.fit_start:
+        if self.prior.name == "gauss" or (self.pool_latents and len(self.latent_pool) == 0) or step < self.fit_start:
             return False
         return self.last_fit is None or step - self.last_fit >= self.fit_interval
 
-    def fit_prior(self, step: int) -> PriorFit:
+    def fit_prior(self, step: int, latents: th.Tensor | None = None) -> PriorFit:
         """
-        Refit the prior (warm-started) on the latent pool.
+        Refit the prior (warm-started) on the latent pool, or on ``latents``.
 
         :param step: the caller's step count, remembered for :meth:`fit_due`
+        :param latents: (N, latent_dim) latents to fit instead of the pool (needed when ``pool_latents`` is False)
         :return: the number of clusters and their weights
         """
-        self.prior.fit(self.latent_pool.cpu().numpy().astype(np.float64))
+        if latents is None:
+            if not self.pool_latents:
+                raise ValueError("This learner keeps no latent pool (pool_latents=False): pass the latents to fit")
+            latents = self.latent_pool
+        self.prior.fit(latents.detach().cpu().numpy().astype(np.float64))
         self.last_fit = step
         weights = np.sort(np.asarray(self.prior.weights, dtype=np.float64))[::-1]  # type: ignore[attr-defined]
         return PriorFit(self.prior.n_components, weights)
