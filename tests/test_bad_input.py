@@ -375,6 +375,12 @@ for kwargs, match in [
     (dict(prior="dpmm", prior_kwargs=dict(fit_strat=1)), rf"{PK} has no setting 'fit_strat'\. Did you mean 'fit_start'"),
     (dict(prior="dpmm", prior_kwargs=dict(fit_n_latents=1)), rf"{PK}\['fit_n_latents'\] must be an integer >= 2, got 1"),
     (dict(prior="dpmm", prior_kwargs=dict(dpmm_kwargs=3)), rf"{PK}\['dpmm_kwargs'\] must be a dict of DPMM arguments"),
+    (dict(prior="dpmm", prior_kwargs=dict(fit_recent=0)), rf"{PK}\['fit_recent'\] must be an integer >= 1, got 0"),
+    (dict(prior="dpmm", prior_kwargs=dict(fit_min_context=4)), rf"{PK}\['fit_min_context'\] .* needs fit_recent"),
+    (
+        dict(prior="dpmm", prior_kwargs=dict(fit_recent=10, fit_min_context=-1)),
+        rf"{PK}\['fit_min_context'\] must be an integer >= 0",
+    ),
 ]:
     bad(A, described(kwargs), functools.partial(tiny, **kwargs), ValueError, match)
 bad(A, "a setting at the top level that lives in task_inference_kwargs now", lambda: tiny(kl_weight=0.1), TypeError,

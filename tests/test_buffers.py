@@ -375,3 +375,27 @@ def test_one_step_batches_keep_their_shape() -> None:
     assert data.contexts.shape[1] == 4 and data.discounts is None and (data.next_rows == 3).all()
     with pytest.raises(ValueError, match="n_steps must be an integer >= 1"):
         make_buffer(40, 1, 3, n_steps=0)
+
+
+@pytest.mark.parametrize("n_envs, capacity, n_steps", [(1, 60, 45), (2, 30, 80)])
+def test_recent_windows_are_the_newest_with_enough_context(n_envs: int, capacity: int, n_steps: int) -> None:
+    n_w, newest = 5, 12
+    buffer = make_buffer(capacity, n_envs, n_w, seed=0)
+    fill(buffer, n_steps, seed=4)
+    # every qualifying point when fewer qualify than asked, each window equal to the one SAC batches rebuild
+    contexts, masks = buffer.sample_recent_windows(10_000, newest, min_context=3)
+    slots = (buffer.pos - 1 - np.arange(newest)) % buffer.buffer_size
+    all_slots, all_envs = np.repeat(slots, n_envs), np.tile(np.arange(n_envs), newest)
+    expected, valid = buffer._window_of(all_slots, all_envs)
+    keep = valid.sum(1) >= 3
+    assert 0 < keep.sum() < len(keep)  # the rule left some windows out (episode starts)
+    np.testing.assert_array_equal(masks.numpy(), valid[keep].astype(np.float32))
+    np.testing.assert_array_equal(contexts.numpy(), expected[keep])
+    # a draw of fewer is a subset of them, without repeats
+    few, few_masks = buffer.sample_recent_windows(4, newest, min_context=3)
+    assert few.shape == (4, n_w, contexts.shape[2]) and bool((few_masks.sum(1) >= 3).all())
+    flat = contexts.numpy().reshape(len(contexts), -1)
+    picked = [int(np.flatnonzero((flat == row).all(1))[0]) for row in few.numpy().reshape(4, -1)]
+    assert len(set(picked)) == 4
+    # min_context above the window: nothing qualifies
+    assert len(buffer.sample_recent_windows(8, newest, min_context=n_w + 1)[0]) == 0

@@ -171,3 +171,17 @@ def test_the_learner_imports_no_sb3() -> None:
     code = "import sys, sb3_melts.task_inference.learner; print(any(m.startswith('stable_baselines3') for m in sys.modules))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
     assert out == "False"
+
+
+def test_a_learner_without_pool_fits_the_latents_it_is_given() -> None:
+    prior = make_prior("dpmm", LATENT, seed=0)
+    learner = TaskInferenceLearner(_model(), prior, fit_start=10, fit_interval=50, pool_latents=False)
+    learner.remember(th.randn(12, LATENT))
+    assert len(learner.latent_pool) == 0  # nothing is kept between steps
+    assert learner.fit_due(10)  # due by the schedule alone: the caller brings the latents
+    with pytest.raises(ValueError, match="keeps no latent pool"):
+        learner.fit_prior(10)
+    z = th.cat([th.randn(40, LATENT) - 4.0, th.randn(40, LATENT) + 4.0])
+    fit = learner.fit_prior(10, z)
+    assert fit.n_components == 2 and prior.dpmm.counts_.sum() == pytest.approx(80)
+    assert not learner.fit_due(59) and learner.fit_due(60)

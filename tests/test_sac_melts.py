@@ -390,6 +390,24 @@ def test_dpmm_prior_fits_saves_and_loads(tmp_path) -> None:
     loaded.learn(60, reset_num_timesteps=False)
 
 
+def test_dpmm_refits_on_recent_windows(tmp_path) -> None:
+    prior_kwargs = dict(fit_start=100, fit_interval=100, fit_n_latents=500, fit_recent=90, fit_min_context=2)
+    model = tiny(prior="dpmm", prior_kwargs=prior_kwargs)
+    fitted = []
+    fit = model.prior.fit
+    model.prior.fit = lambda z, z_var=None: fitted.append(np.asarray(z)) or fit(z, z_var)
+    model.learn(300)
+    assert len(fitted) == 2 and len(model.task_learner.latent_pool) == 0  # no pool of the steps' latents is kept
+    # every window of the newest 90 steps with >= 2 transitions (MeltsPoint's episodes last 50 steps: 4 are left out)
+    assert [len(z) for z in fitted] == [86, 86]
+    model.save(tmp_path / "recent")
+    loaded = SACMelts.load(tmp_path / "recent", device="cpu")
+    assert (loaded.prior_settings.fit_recent, loaded.prior_settings.fit_min_context) == (90, 2)
+    loaded.set_env(gym.make("MeltsPoint-v0"))
+    loaded.learn(120, reset_num_timesteps=False)
+    assert loaded.prior.n_fits == 3
+
+
 def test_eval_callback_on_a_wrapped_eval_env(tmp_path) -> None:
     from stable_baselines3.common.callbacks import EvalCallback
     from stable_baselines3.common.monitor import Monitor

@@ -154,9 +154,7 @@ class PriorSettings:
         object.__setattr__(self, "fit_interval", check_int(f"{name}['fit_interval']", self.fit_interval))
         object.__setattr__(self, "fit_n_latents", check_int(f"{name}['fit_n_latents']", self.fit_n_latents, minimum=2))
         object.__setattr__(self, "fit_recent", check_optional_int(f"{name}['fit_recent']", self.fit_recent, minimum=1))
-        object.__setattr__(
-            self, "fit_min_context", check_int(f"{name}['fit_min_context']", self.fit_min_context, minimum=0)
-        )
+        object.__setattr__(self, "fit_min_context", check_int(f"{name}['fit_min_context']", self.fit_min_context, minimum=0))
         if self.fit_min_context and self.fit_recent is None:
             raise ValueError(
                 f"{name}['fit_min_context'] picks the windows drawn for a fit: it needs fit_recent (the latents of the "
