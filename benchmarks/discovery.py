@@ -12,9 +12,15 @@ For each ``train.py`` run folder given (or found below a folder) whose algorithm
 Reported per run: the DPMM's K, the clusters holding at least 1 % of its weight, and per protocol the clusters the
 points use, ARI and NMI. Writes ``benchmarks/results/discovery.md``.
 
+``--behaviour`` adds, per run, what the clusters hold: how the latents of the last refit (the learner's pool, saved in
+the zip) spread over the clusters, and where the windows of one episode on each of the first ``--behaviour-tasks``
+train tasks land when the actions are the final policy's (deterministic), uniform random, or the policy's halved;
+and K of cold refits of the pool under other DPMM settings (:data:`REFIT_LEVERS`).
+
 Usage::
 
     python benchmarks/discovery.py logs/bench_learning/dir
+    python benchmarks/discovery.py logs/bench_learning/dir --behaviour
 """
 
 from __future__ import annotations
@@ -32,6 +38,7 @@ import torch as th
 
 import melts_envs  # noqa: F401  (registers the suites)
 from sb3_melts.common.evaluation import clustering_scores, evaluate_tasks
+from sb3_melts.dpmm import DPMM
 from sb3_melts.common.wrappers import ContextObservation
 from sb3_melts.cli.experiment import ALGO_SPECS
 
@@ -62,6 +69,62 @@ def score_run(run_dir: str, n_points: int = 800, seed: int = 0) -> dict:
     return out
 
 
+def behaviour_counts(run_dir: str, n_tasks: int = 10, seed: int = 0) -> dict[str, list[int]]:
+    """
+    Points per DPMM cluster: the pool of the last refit, and the windows of one episode per train task (the first
+    ``n_tasks``) under three behaviours (see the module docstring); windows from step ``context_size`` on.
+    """
+    env_id = os.path.basename(run_dir).rsplit("_", 1)[0]
+    spec = ALGO_SPECS[os.path.basename(os.path.dirname(run_dir))]
+    model = getattr(importlib.import_module(spec.module), spec.class_name).load(
+        os.path.join(run_dir, f"{env_id}.zip"), device="cpu"
+    )
+    dpmm = model.prior.dpmm
+    k = int(dpmm.n_components_)
+    pool = model.task_learner.latent_pool.cpu().numpy().astype(np.float64)
+    out = {"pool": np.bincount(dpmm.predict(pool), minlength=k).tolist() if len(pool) else []}
+    env = ContextObservation(gym.make(env_id, split="train"), model.context_size)
+    rng = np.random.default_rng(seed)
+    for mode in ("deterministic", "random", "halved"):
+        counts = np.zeros(k, dtype=np.int64)
+        for i, task in enumerate(list(env.unwrapped.tasks("train"))[:n_tasks]):
+            obs, _ = env.reset(seed=seed + i, options={"task": task})
+            kept = []
+            for t in range(10**6):
+                if mode == "random":
+                    action = rng.uniform(env.action_space.low, env.action_space.high).astype(np.float32)
+                else:
+                    action = model.predict(obs, deterministic=True)[0] * (0.5 if mode == "halved" else 1.0)
+                obs, _, terminated, truncated, _ = env.step(action)
+                if t + 1 >= model.context_size:
+                    kept.append(obs)
+                if terminated or truncated:
+                    break
+            if kept:
+                counts += np.bincount(model.infer_task(np.stack(kept)).cluster, minlength=k)
+        out[mode] = counts.tolist()
+    out["weights"] = [round(float(w), 3) for w in dpmm.weights_]
+    out["refits"] = refit_levers(dpmm, pool)
+    return out
+
+
+#: DPMM settings tried on a run's pool, against its own warm-started fit (``--behaviour``)
+REFIT_LEVERS = {
+    "cold fit": {},
+    "8 laps": {"n_laps": 8},
+    "gamma0 = 1": {"gamma0": 1.0},
+    "sF = 2": {"sF": 2.0},
+    "merge_tol 1e-3": {"merge_tol": 1e-3},
+    "merge_tol 1e-2": {"merge_tol": 1e-2},
+}
+
+
+def refit_levers(dpmm: DPMM, pool: np.ndarray) -> dict[str, int]:
+    """K of a cold fit on the pool with each of :data:`REFIT_LEVERS` (the run's DPMM settings otherwise)."""
+    params = {**dpmm.get_params(), "warm_start": False, "random_state": 0}
+    return {name: int(DPMM(**{**params, **kw}).fit(pool).n_components_) for name, kw in REFIT_LEVERS.items()}
+
+
 def find_runs(paths: list[str]) -> list[str]:
     """Run folders (``.../<algo>/<EnvId>_<n>`` holding ``<EnvId>.zip``) of DPMM algorithms at or below ``paths``."""
     runs = []
@@ -82,6 +145,8 @@ def main() -> None:
     )
     parser.add_argument("paths", nargs="+", help="run folders or folders above them")
     parser.add_argument("--points", type=int, default=800, help="windows per protocol")
+    parser.add_argument("--behaviour", action="store_true", help="add what each run's clusters hold (see above)")
+    parser.add_argument("--behaviour-tasks", type=int, default=10, help="train tasks per behaviour")
     parser.add_argument("--out", default=os.path.join(ROOT, "benchmarks", "results", "discovery.md"))
     args = parser.parse_args()
     th.set_num_threads(1)
@@ -98,15 +163,31 @@ def main() -> None:
         "| run | K | K (weight >= 1 %) | train windows: K used, ARI, NMI | test windows: K used, ARI, NMI | test return |",
         "|---|---:|---:|---|---|---:|",
     ]
+    base = os.path.commonpath(runs) if len(runs) > 1 else os.path.dirname(runs[0])
     for run_dir in runs:
         s = score_run(run_dir, args.points)
         tr, te = s["train"], s["test"]
         lines.append(
-            f"| {os.path.relpath(run_dir, os.path.commonpath(runs) if len(runs) > 1 else os.path.dirname(run_dir))} "
+            f"| {os.path.relpath(run_dir, base)} "
             f"| {s['K']} | {s['K_1pct']} | {tr['K_used']}, {tr['ari']:.2f}, {tr['nmi']:.2f} "
             f"| {te['K_used']}, {te['ari']:.2f}, {te['nmi']:.2f} | {te['return']:.1f} |"
         )
         print(lines[-1], flush=True)
+    if args.behaviour:
+        lines += [
+            "",
+            f"Points per cluster (cluster order = the DPMM's; episodes on the first {args.behaviour_tasks} train tasks):",
+            "",
+            "| run | weights | pool of the last refit | deterministic policy | random actions | actions x 0.5 "
+            "| K of cold refits of the pool |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for run_dir in runs:
+            b = behaviour_counts(run_dir, args.behaviour_tasks)
+            cells = [", ".join(map(str, b[key])) for key in ("weights", "pool", "deterministic", "random", "halved")]
+            cells.append(", ".join(f"{name}: {k}" for name, k in b["refits"].items()))
+            lines.append(f"| {os.path.relpath(run_dir, base)} | " + " | ".join(cells) + " |")
+            print(lines[-1], flush=True)
     os.makedirs(os.path.dirname(args.out), exist_ok=True)
     with open(args.out, "w") as file:
         file.write("\n".join(lines) + "\n")
