@@ -381,6 +381,10 @@ for kwargs, match in [
         dict(prior="dpmm", prior_kwargs=dict(fit_recent=10, fit_min_context=-1)),
         rf"{PK}\['fit_min_context'\] must be an integer >= 0",
     ),
+    (
+        dict(prior="dpmm", prior_kwargs=dict(fit_recent=10, fit_min_context=5)),
+        rf"{PK}\['fit_min_context'\]=5 asks for more transitions than a window holds \(context_size=4\)",
+    ),
 ]:
     bad(A, described(kwargs), functools.partial(tiny, **kwargs), ValueError, match)
 bad(A, "a setting at the top level that lives in task_inference_kwargs now", lambda: tiny(kl_weight=0.1), TypeError,

@@ -100,6 +100,11 @@ class MeltsAlgorithm(SavingMixin):
         prior_settings = settings_from_kwargs(PriorSettings, "prior_kwargs", prior_kwargs)
         if prior_settings.dpmm_kwargs and prior != "dpmm":
             raise ValueError("prior_kwargs['dpmm_kwargs'] were given but prior='gauss' has no DPMM; use prior='dpmm'")
+        if prior_settings.fit_min_context > self.context_size:
+            raise ValueError(
+                f"prior_kwargs['fit_min_context']={prior_settings.fit_min_context} asks for more transitions than a "
+                f"window holds (context_size={self.context_size}): no window would ever be fitted"
+            )
         check_backbone_arguments(backbone, self.context_size)
         if not isinstance(check_finite, bool):
             raise ValueError(f"check_finite must be True or False, got {check_finite!r}")
