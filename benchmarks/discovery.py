@@ -37,10 +37,10 @@ import numpy as np
 import torch as th
 
 import melts_envs  # noqa: F401  (registers the suites)
-from sb3_melts.common.evaluation import clustering_scores, evaluate_tasks
-from sb3_melts.dpmm import DPMM
-from sb3_melts.common.wrappers import ContextObservation
 from sb3_melts.cli.experiment import ALGO_SPECS
+from sb3_melts.common.evaluation import clustering_scores, evaluate_tasks
+from sb3_melts.common.wrappers import ContextObservation
+from sb3_melts.dpmm import DPMM
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -73,6 +73,12 @@ def behaviour_counts(run_dir: str, n_tasks: int = 10, seed: int = 0) -> dict[str
     """
     Points per DPMM cluster: the pool of the last refit, and the windows of one episode per train task (the first
     ``n_tasks``) under three behaviours (see the module docstring); windows from step ``context_size`` on.
+
+    :param run_dir: a finished MELTS-DPMM run folder
+    :param n_tasks: train tasks per behaviour
+    :param seed: seed of the resets and of the random actions
+    :return: cluster weights, points per cluster for ``pool`` (empty for a ``fit_recent`` run, which keeps no pool)
+        and each behaviour, and K of the cold refits (:func:`refit_levers`; empty without a pool)
     """
     env_id = os.path.basename(run_dir).rsplit("_", 1)[0]
     spec = ALGO_SPECS[os.path.basename(os.path.dirname(run_dir))]
@@ -104,7 +110,7 @@ def behaviour_counts(run_dir: str, n_tasks: int = 10, seed: int = 0) -> dict[str
                 counts += np.bincount(model.infer_task(np.stack(kept)).cluster, minlength=k)
         out[mode] = counts.tolist()
     out["weights"] = [round(float(w), 3) for w in dpmm.weights_]
-    out["refits"] = refit_levers(dpmm, pool)
+    out["refits"] = refit_levers(dpmm, pool) if len(pool) else {}
     return out
 
 
@@ -120,7 +126,11 @@ REFIT_LEVERS = {
 
 
 def refit_levers(dpmm: DPMM, pool: np.ndarray) -> dict[str, int]:
-    """K of a cold fit on the pool with each of :data:`REFIT_LEVERS` (the run's DPMM settings otherwise)."""
+    """
+    :param dpmm: the run's fitted DPMM (its settings are kept except those of each lever)
+    :param pool: the latents of its last refit
+    :return: K of a cold fit on the pool with each of :data:`REFIT_LEVERS`
+    """
     params = {**dpmm.get_params(), "warm_start": False, "random_state": 0}
     return {name: int(DPMM(**{**params, **kw}).fit(pool).n_components_) for name, kw in REFIT_LEVERS.items()}
 
@@ -184,8 +194,8 @@ def main() -> None:
         ]
         for run_dir in runs:
             b = behaviour_counts(run_dir, args.behaviour_tasks)
-            cells = [", ".join(map(str, b[key])) for key in ("weights", "pool", "deterministic", "random", "halved")]
-            cells.append(", ".join(f"{name}: {k}" for name, k in b["refits"].items()))
+            cells = [", ".join(map(str, b[key])) or "n/a" for key in ("weights", "pool", "deterministic", "random", "halved")]
+            cells.append(", ".join(f"{name}: {k}" for name, k in b["refits"].items()) or "n/a")
             lines.append(f"| {os.path.relpath(run_dir, base)} | " + " | ".join(cells) + " |")
             print(lines[-1], flush=True)
     os.makedirs(os.path.dirname(args.out), exist_ok=True)

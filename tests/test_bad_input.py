@@ -376,6 +376,7 @@ for kwargs, match in [
     (dict(prior="dpmm", prior_kwargs=dict(fit_n_latents=1)), rf"{PK}\['fit_n_latents'\] must be an integer >= 2, got 1"),
     (dict(prior="dpmm", prior_kwargs=dict(dpmm_kwargs=3)), rf"{PK}\['dpmm_kwargs'\] must be a dict of DPMM arguments"),
     (dict(prior="dpmm", prior_kwargs=dict(fit_recent=0)), rf"{PK}\['fit_recent'\] must be an integer >= 1, got 0"),
+    (dict(prior_kwargs=dict(fit_recent=100)), rf"{PK}\['fit_recent'\] was given but prior='gauss' is never fitted"),
     (dict(prior="dpmm", prior_kwargs=dict(fit_min_context=4)), rf"{PK}\['fit_min_context'\] .* needs fit_recent"),
     (
         dict(prior="dpmm", prior_kwargs=dict(fit_recent=10, fit_min_context=-1)),
@@ -426,7 +427,7 @@ def _(tmp: Path) -> None:
 @case(A, "an encoder whose weights turned NaN, at the next collection", ValueError,
       r"non-finite latents .*its parameters \['context_encoder\.gru\.weight_ih_l0'\] are not finite")  # fmt: skip
 def _(tmp: Path) -> None:
-    model = trained()
+    model = tiny().learn(20)  # not the cached trained(): the other cases need intact weights
     with th.no_grad():
         model.task_inference.context_encoder.gru.weight_ih_l0.fill_(NAN)
     model.learn(20, reset_num_timesteps=False)
@@ -437,7 +438,18 @@ def _(tmp: Path) -> None:
 def _(tmp: Path) -> None:
     model = trained()
     obs = np.zeros(model.observation_space.shape, np.float32)
-    obs[0] = NAN
+    obs[0] = NAN  # in s: the window, and so the latent, stay finite
+    model.predict(obs)
+
+
+@case(A, "predict on an observation whose window holds NaN", ValueError,
+      r"An observation given to the policy holds NaN or inf .* fix the env")  # fmt: skip
+def _(tmp: Path) -> None:
+    model = trained()
+    obs = np.zeros(model.observation_space.shape, np.float32)
+    layout = model.policy.latents.layout
+    obs[layout.mask_slice.stop - 1] = 1.0  # the newest window row is real ...
+    obs[layout.window_slice.stop - 1] = NAN  # ... and holds a NaN
     model.predict(obs)
 
 

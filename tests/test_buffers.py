@@ -377,25 +377,39 @@ def test_one_step_batches_keep_their_shape() -> None:
         make_buffer(40, 1, 3, n_steps=0)
 
 
-@pytest.mark.parametrize("n_envs, capacity, n_steps", [(1, 60, 45), (2, 30, 80)])
-def test_recent_windows_are_the_newest_with_enough_context(n_envs: int, capacity: int, n_steps: int) -> None:
-    n_w, newest = 5, 12
+@pytest.mark.parametrize(
+    "n_envs, capacity, n_steps, newest",
+    [(1, 60, 45, 12), (2, 30, 80, 24), (2, 23, 70, 10_000), (3, 17, 40, 50)],  # the last two: wrapped, all rows
+)
+def test_recent_windows_are_the_newest_with_enough_context(n_envs: int, capacity: int, n_steps: int, newest: int) -> None:
+    n_w = 5
     buffer = make_buffer(capacity, n_envs, n_w, seed=0)
-    fill(buffer, n_steps, seed=4)
-    # every qualifying point when fewer qualify than asked, each window equal to the one SAC batches rebuild
+    history = fill(buffer, n_steps, seed=4)
+    rows = min(-(-newest // n_envs), buffer.size())  # transitions over all envs, as buffer_size counts them
+    # every qualifying point when fewer qualify than asked, each window as SAC batches rebuild it and as the history has it
     contexts, masks = buffer.sample_recent_windows(10_000, newest, min_context=3)
-    slots = (buffer.pos - 1 - np.arange(newest)) % buffer.buffer_size
-    all_slots, all_envs = np.repeat(slots, n_envs), np.tile(np.arange(n_envs), newest)
+    slots = (buffer.pos - 1 - np.arange(rows)) % buffer.buffer_size
+    all_slots, all_envs = np.repeat(slots, n_envs), np.tile(np.arange(n_envs), rows)
     expected, valid = buffer._window_of(all_slots, all_envs)
+    oldest_kept = n_steps - buffer.size()
+    for b, (slot, env) in enumerate(zip(all_slots, all_envs, strict=True)):
+        index = oldest_kept + (slot - buffer.pos) % buffer.size() if buffer.full else slot
+        brute_rows, brute_mask = brute_force_window(history[env], index, oldest_kept, n_w + 1)
+        np.testing.assert_array_equal(valid[b], brute_mask[:-1])  # the seam included
+        np.testing.assert_array_equal(expected[b], brute_rows[:-1])
     keep = valid.sum(1) >= 3
-    assert 0 < keep.sum() < len(keep)  # the rule left some windows out (episode starts)
+    assert 0 < keep.sum() < len(keep)  # the rule left some windows out (episode starts, the seam)
     np.testing.assert_array_equal(masks.numpy(), valid[keep].astype(np.float32))
     np.testing.assert_array_equal(contexts.numpy(), expected[keep])
-    # a draw of fewer is a subset of them, without repeats
+    # a draw of fewer is a subset of them, without repeats, and the same for the same seed
     few, few_masks = buffer.sample_recent_windows(4, newest, min_context=3)
     assert few.shape == (4, n_w, contexts.shape[2]) and bool((few_masks.sum(1) >= 3).all())
     flat = contexts.numpy().reshape(len(contexts), -1)
     picked = [int(np.flatnonzero((flat == row).all(1))[0]) for row in few.numpy().reshape(4, -1)]
     assert len(set(picked)) == 4
+    buffer.seed(7)
+    first = buffer.sample_recent_windows(4, newest, min_context=3)[0]
+    buffer.seed(7)
+    np.testing.assert_array_equal(buffer.sample_recent_windows(4, newest, min_context=3)[0].numpy(), first.numpy())
     # min_context above the window: nothing qualifies
     assert len(buffer.sample_recent_windows(8, newest, min_context=n_w + 1)[0]) == 0

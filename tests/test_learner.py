@@ -178,7 +178,9 @@ def test_a_learner_without_pool_fits_the_latents_it_is_given() -> None:
     learner = TaskInferenceLearner(_model(), prior, fit_start=10, fit_interval=50, pool_latents=False)
     learner.remember(th.randn(12, LATENT))
     assert len(learner.latent_pool) == 0  # nothing is kept between steps
-    assert learner.fit_due(10)  # due by the schedule alone: the caller brings the latents
+    assert not learner.fit_due(10)  # the caller's latents would come from an encoder not trained yet
+    learner.step(_batch(seed=0))
+    assert learner.fit_due(10)  # then due by the schedule alone: the caller brings the latents
     with pytest.raises(ValueError, match="keeps no latent pool"):
         learner.fit_prior(10)
     z = th.cat([th.randn(40, LATENT) - 4.0, th.randn(40, LATENT) + 4.0])

@@ -398,7 +398,8 @@ def test_dpmm_refits_on_recent_windows(tmp_path) -> None:
     model.prior.fit = lambda z, z_var=None: fitted.append(np.asarray(z)) or fit(z, z_var)
     model.learn(300)
     assert len(fitted) == 2 and len(model.task_learner.latent_pool) == 0  # no pool of the steps' latents is kept
-    # every window of the newest 90 steps with >= 2 transitions (MeltsPoint's episodes last 50 steps: 4 are left out)
+    # every window of the newest 90 steps with >= 2 transitions: the fits run at steps 120 and 240 (train_freq 40),
+    # and each span holds two starts of MeltsPoint's 50-step episodes, whose first 2 windows are left out
     assert [len(z) for z in fitted] == [86, 86]
     model.save(tmp_path / "recent")
     loaded = SACMelts.load(tmp_path / "recent", device="cpu")

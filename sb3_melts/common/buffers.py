@@ -364,16 +364,17 @@ class MeltsReplayBuffer(ReplayBuffer):
 
     def sample_recent_windows(self, count: int, newest: int, min_context: int = 0) -> tuple[th.Tensor, th.Tensor]:
         """
-        Windows of up to ``count`` points drawn uniformly without replacement among the newest ``newest`` rows of every
-        env column, keeping only points whose window holds at least ``min_context`` real transitions (all of them when
-        fewer qualify), from the buffer's generator.
+        Windows of up to ``count`` points drawn uniformly without replacement among the newest ``newest`` transitions
+        (counted over all env columns, as ``buffer_size``: the newest ``ceil(newest / n_envs)`` rows of every column),
+        keeping only points whose window holds at least ``min_context`` real transitions (all of them when fewer
+        qualify), from the buffer's generator.
 
         :param count: number of windows
-        :param newest: how many of the newest rows per env column the points come from
+        :param newest: how many of the newest transitions the points come from (at most the stored ones)
         :param min_context: least number of real transitions in a window
         :return: windows (M, context_size, row_dim) and their masks (M, context_size), M <= count
         """
-        n = min(int(newest), self.size())
+        n = min(-(-int(newest) // self.n_envs), self.size())
         ages = np.arange(n)
         slots = (self.pos - 1 - ages) % self.buffer_size
         # a window holds the transitions of its episode before p that are still stored (none across the ring seam)

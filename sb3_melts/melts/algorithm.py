@@ -100,6 +100,8 @@ class MeltsAlgorithm(SavingMixin):
         prior_settings = settings_from_kwargs(PriorSettings, "prior_kwargs", prior_kwargs)
         if prior_settings.dpmm_kwargs and prior != "dpmm":
             raise ValueError("prior_kwargs['dpmm_kwargs'] were given but prior='gauss' has no DPMM; use prior='dpmm'")
+        if prior_settings.fit_recent is not None and prior != "dpmm":
+            raise ValueError("prior_kwargs['fit_recent'] was given but prior='gauss' is never fitted; use prior='dpmm'")
         if prior_settings.fit_min_context > self.context_size:
             raise ValueError(
                 f"prior_kwargs['fit_min_context']={prior_settings.fit_min_context} asks for more transitions than a "
@@ -227,6 +229,7 @@ class MeltsAlgorithm(SavingMixin):
             pool_latents=prior_settings.fit_recent is None,
         )
         self.timings: defaultdict[str, float] = defaultdict(float)
+        self._warned_no_windows = False
 
     def _attach_to_stock_policy(self) -> None:
         # a backbone's own policy class with features_extractor_class=MeltsFeaturesExtractor: the model is built
@@ -366,7 +369,16 @@ class MeltsAlgorithm(SavingMixin):
                 settings.fit_n_latents, settings.fit_recent, settings.fit_min_context
             )
             if len(contexts) < 2:
-                return  # no window has enough context yet: the next train() call tries again
+                if not self._warned_no_windows:
+                    warnings.warn(
+                        f"DPMM refit at step {self.num_timesteps} skipped: fewer than 2 of the newest "  # type: ignore[attr-defined]
+                        f"{settings.fit_recent} transitions have windows of >= {settings.fit_min_context} transitions "
+                        "(episodes shorter than fit_min_context?); the next train() call tries again",
+                        UserWarning,
+                        stacklevel=2,
+                    )
+                    self._warned_no_windows = True
+                return
             with th.no_grad():
                 latents = self.task_inference.sample(self.task_inference.encode(contexts, masks))
         fit = learner.fit_prior(self.num_timesteps, latents)  # type: ignore[attr-defined]

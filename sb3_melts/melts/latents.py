@@ -186,21 +186,23 @@ class TaskLatents:
         :return: (B, obs_dim + latent_dim) ``[s, z]``
         """
         out = self._acting_input(observation, deterministic)
-        if not bool(th.isfinite(out[:, self.layout.obs_dim :]).all()):
+        if not bool(th.isfinite(out).all()):
             # without this the actor's Normal fails inside torch on a NaN mean, naming neither the cause nor the fix
-            raise ValueError(self._non_finite_latent_reason(observation))
+            raise ValueError(self._non_finite_reason(observation))
         return out
 
-    def _non_finite_latent_reason(self, observation: th.Tensor) -> str:
+    def _non_finite_reason(self, observation: th.Tensor) -> str:
         if not bool(th.isfinite(observation).all()):
             return (
-                "An observation given to the policy holds NaN or inf (in s or in its context window), so its task "
-                "latent is not finite: fix the env (learn() refuses such transitions unless check_finite=False)"
+                "An observation given to the policy holds NaN or inf (in s or in its context window), so the actor's "
+                "input is not finite: fix the env (learn() refuses such transitions unless check_finite=False)"
             )
-        bad = [name for name, p in self.model.named_parameters() if not bool(th.isfinite(p).all())]
+        encoder = {id(p) for p in self.model.encoder_parameters()}
+        bad = [n for n, p in self.model.named_parameters() if id(p) in encoder and not bool(th.isfinite(p).all())]
+        more = f" and {len(bad) - 4} more" if len(bad) > 4 else ""
         return (
             "The task encoder gives non-finite latents (NaN or inf) for finite windows: "
-            + (f"its parameters {bad[:4]} are not finite" if bad else "its output overflows")
+            + (f"its parameters {bad[:4]}{more} are not finite" if bad else "its output overflows")
             + "; the task-inference model has diverged (lower its learning rates) or was loaded with bad weights"
         )
 

@@ -133,11 +133,13 @@ class PriorSettings:
     :param fit_n_latents: fit on the latent samples of the latest task-inference steps, up to this many (the
         reference: the 4,096 of the last step); with ``fit_recent``, the number of recent windows drawn
     :param fit_recent: ``None`` (the reference): fit on the latents of the latest task-inference steps, whose windows
-        come from the whole buffer (recency-weighted); an int N: at each refit draw ``fit_n_latents`` windows uniformly
-        from the newest N transitions (per env column) and fit their latent samples, so that windows of the policy's
-        early behaviour, which make clusters of their own, do not enter the fit (``docs/dpmm.md``)
+        come from the whole buffer (recency-weighted); an int N: at each refit draw ``fit_n_latents`` windows
+        uniformly from the newest N transitions (over all envs, as ``buffer_size``) and fit their latent samples, so
+        that windows of the policy's early behaviour, which make clusters of their own, stay out of the fit
+        (``docs/dpmm.md``)
     :param fit_min_context: with ``fit_recent``, draw only windows holding at least this many real transitions (the
-        first steps of an episode carry little or no task information); 0: any window
+        first steps of an episode carry little or no task information); 0: any window, the empty ones of episode
+        starts included
     :param dpmm_kwargs: keyword arguments of :class:`sb3_melts.dpmm.DPMM` (its defaults are MELTS's)
     """
 

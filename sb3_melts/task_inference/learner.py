@@ -209,7 +209,9 @@ class TaskInferenceLearner:
 
     def fit_due(self, step: int) -> bool:
         """:param step: the caller's step count (env steps); :return: whether the prior is to be refitted now."""
-        if self.prior.name == "gauss" or (self.pool_latents and len(self.latent_pool) == 0) or step < self.fit_start:
+        # without a pool, the caller's latents come from the encoder: not before its first step
+        untrained = len(self.latent_pool) == 0 if self.pool_latents else self.n_steps == 0
+        if self.prior.name == "gauss" or untrained or step < self.fit_start:
             return False
         return self.last_fit is None or step - self.last_fit >= self.fit_interval
 
