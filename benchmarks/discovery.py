@@ -45,13 +45,17 @@ from sb3_melts.dpmm import DPMM
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
+def load_run(run_dir: str) -> tuple[str, object]:
+    """:return: the env id of a run folder ``.../<algo>/<EnvId>_<n>`` and its final model, on the CPU"""
+    env_id = os.path.basename(run_dir).rsplit("_", 1)[0]
+    spec = ALGO_SPECS[os.path.basename(os.path.dirname(run_dir))]
+    cls = getattr(importlib.import_module(spec.module), spec.class_name)
+    return env_id, cls.load(os.path.join(run_dir, f"{env_id}.zip"), device="cpu")
+
+
 def score_run(run_dir: str, n_points: int = 800, seed: int = 0) -> dict:
     """The DPMM's K and both protocols' scores for one run folder (see the module docstring)."""
-    env_id = os.path.basename(run_dir).rsplit("_", 1)[0]
-    algo = os.path.basename(os.path.dirname(run_dir))
-    spec = ALGO_SPECS[algo]
-    cls = getattr(importlib.import_module(spec.module), spec.class_name)
-    model = cls.load(os.path.join(run_dir, f"{env_id}.zip"), device="cpu")
+    env_id, model = load_run(run_dir)
     weights = np.asarray(model.prior.weights, dtype=np.float64)
     out = {"run": run_dir, "K": int(model.prior.n_components), "K_1pct": int(np.sum(weights >= 0.01))}
     for split in ("train", "test"):
@@ -80,11 +84,7 @@ def behaviour_counts(run_dir: str, n_tasks: int = 10, seed: int = 0) -> dict[str
     :return: cluster weights, points per cluster for ``pool`` (empty for a ``fit_recent`` run, which keeps no pool)
         and each behaviour, and K of the cold refits (:func:`refit_levers`; empty without a pool)
     """
-    env_id = os.path.basename(run_dir).rsplit("_", 1)[0]
-    spec = ALGO_SPECS[os.path.basename(os.path.dirname(run_dir))]
-    model = getattr(importlib.import_module(spec.module), spec.class_name).load(
-        os.path.join(run_dir, f"{env_id}.zip"), device="cpu"
-    )
+    env_id, model = load_run(run_dir)
     dpmm = model.prior.dpmm
     k = int(dpmm.n_components_)
     pool = model.task_learner.latent_pool.cpu().numpy().astype(np.float64)
@@ -96,13 +96,15 @@ def behaviour_counts(run_dir: str, n_tasks: int = 10, seed: int = 0) -> dict[str
         for i, task in enumerate(list(env.unwrapped.tasks("train"))[:n_tasks]):
             obs, _ = env.reset(seed=seed + i, options={"task": task})
             kept = []
-            for t in range(10**6):
+            t = 0
+            while True:
                 if mode == "random":
                     action = rng.uniform(env.action_space.low, env.action_space.high).astype(np.float32)
                 else:
                     action = model.predict(obs, deterministic=True)[0] * (0.5 if mode == "halved" else 1.0)
                 obs, _, terminated, truncated, _ = env.step(action)
-                if t + 1 >= model.context_size:
+                t += 1
+                if t >= model.context_size:
                     kept.append(obs)
                 if terminated or truncated:
                     break
