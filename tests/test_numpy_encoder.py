@@ -366,3 +366,39 @@ def test_only_the_streaming_thread_acts_through_the_stream(monkeypatch: pytest.M
             policy.acting_input(obs[1:2], True).numpy(), policy.augment(obs[1:2], True).numpy(), atol=1e-5
         )
     assert used == [threading.current_thread().name] * 2
+
+
+def _blas_threads() -> int:
+    from threadpoolctl import threadpool_info
+
+    return max((lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas"), default=1)
+
+
+def test_acting_matmuls_run_on_one_blas_thread_and_the_limit_ends_with_the_call(monkeypatch: pytest.MonkeyPatch) -> None:
+    # OpenBLAS's idle threads spin on these few-MFLOP matmuls (4x the CPU time on shared cores), so each encode runs
+    # them on one thread; the user's own setting is back once the call returns
+    from threadpoolctl import threadpool_limits
+
+    import sb3_melts.task_inference.numpy_encoder as numpy_encoder
+
+    seen: list[int] = []
+    cell = numpy_encoder._gru_cell
+
+    def spy(*args: np.ndarray) -> None:
+        seen.append(_blas_threads())
+        cell(*args)
+
+    monkeypatch.setattr(numpy_encoder, "_gru_cell", spy)
+    model = _model()
+    mirror = NumpyTaskEncoder(model.context_encoder, model.task_encoder)
+    stream = NumpyEncoderStream(mirror, 3, lambda: 0)
+    with threadpool_limits(2, user_api="blas"):
+        if _blas_threads() < 2:
+            pytest.skip("numpy's BLAS here cannot run two threads")
+        rows, masks = _windows(model, 3)
+        mirror.encode(rows.numpy(), masks.numpy())
+        for rows_, masks_ in _stream_of_windows(model, 3, steps=5):
+            stream.encode(rows_, masks_)
+        after = _blas_threads()
+    assert len(seen) >= 10 and set(seen) == {1}
+    assert after == 2

@@ -7,6 +7,7 @@ import os
 from typing import Any
 
 import torch as th
+from threadpoolctl import threadpool_limits
 
 from sb3_melts.cli.experiment import Experiment
 from sb3_melts.cli.run import next_run_dir, run_experiment
@@ -17,6 +18,7 @@ def run_trial(exp: Experiment, run_dir: str, argv: list[str] | None) -> dict[str
     """What one Ray trial does: one thread, the run folder allocated for it (see :func:`run_ray`)."""
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     th.set_num_threads(1)
+    threadpool_limits(1, user_api="blas")  # numpy is loaded already, so OMP_NUM_THREADS no longer reaches its BLAS
     exp = copy.deepcopy(exp)
     exp.log_folder = os.path.dirname(os.path.dirname(run_dir))
     return run_experiment(exp, run_dir=run_dir, argv=argv)

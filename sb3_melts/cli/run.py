@@ -15,6 +15,7 @@ from typing import Any
 
 import torch as th
 import yaml
+from threadpoolctl import threadpool_limits
 
 from sb3_melts.cli.envs import continued_counters, make_env, make_train_env, zoo_env_wrapper
 from sb3_melts.cli.experiment import Experiment, algo_class
@@ -98,6 +99,8 @@ def run_experiment(
 
     if exp.num_threads > 0:
         th.set_num_threads(exp.num_threads)
+        # numpy's BLAS too (the DPMM's fits): left alone it takes every core whatever the run asked for
+        threadpool_limits(exp.num_threads, user_api="blas")
     cls = algo_class(exp.algo)
     extra: dict[str, Any] = {}
     if resume:

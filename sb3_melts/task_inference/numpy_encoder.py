@@ -13,14 +13,38 @@ every suffix of the last window and advances them all with one batched step: abo
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Hashable
+from typing import TypeVar
 
 import numpy as np
 import torch as th
 from scipy.special import expit
+from threadpoolctl import ThreadpoolController
 from torch import nn
 
 from sb3_melts.task_inference.encoders import ContextEncoder, TaskEncoder
+
+
+_Encode = TypeVar("_Encode", bound=Callable[..., tuple[np.ndarray, np.ndarray]])
+
+
+@functools.lru_cache(maxsize=1)
+def _blas() -> ThreadpoolController:
+    # made once: finding the loaded BLAS libraries takes about 1 ms, limiting them afterwards about 12 us
+    return ThreadpoolController()
+
+
+def _one_blas_thread(encode: _Encode) -> _Encode:
+    # The matmuls of one acting step are a few MFLOP. OpenBLAS still spreads them over all its threads, whose idle
+    # ones spin while they wait: on cores shared with other work that made the 4-env stream cost 4x its one-thread
+    # CPU time (2.3 vs 0.55 s per 1,000 steps, BENCHMARKS.md). The limit holds only inside the call.
+    @functools.wraps(encode)
+    def limited(*args, **kwargs):  # type: ignore[no-untyped-def]
+        with _blas().limit(limits=1, user_api="blas"):
+            return encode(*args, **kwargs)
+
+    return limited  # type: ignore[return-value]
 
 
 def _sigmoid(x: np.ndarray) -> np.ndarray:
@@ -165,6 +189,7 @@ class NumpyTaskEncoder:
         inputs[: 2 * self._hidden] += self._b_hh[: 2 * self._hidden]
         return inputs
 
+    @_one_blas_thread
     def encode(self, windows: np.ndarray, masks: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """
         :param windows: (B, T, row_dim) float32 windows, oldest row first
@@ -252,6 +277,7 @@ class NumpyEncoderStream:
         """
         return self._rng.standard_normal(shape, dtype=np.float32)
 
+    @_one_blas_thread
     def encode(self, windows: np.ndarray, masks: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """
         :param windows: (n_streams, n_w, row_dim) float32 windows, oldest row first; row b continues stream b
