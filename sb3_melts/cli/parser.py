@@ -49,7 +49,10 @@ def make_parser() -> argparse.ArgumentParser:
     parser.add_argument("--ray-address", type=str, default=None, help="address of a running Ray cluster (implies --ray)")
     parser.add_argument("--log-interval", type=int, default=None, help="episodes between training log dumps (-1: default)")
     parser.add_argument(
-        "--num-threads", type=int, default=None, help="torch threads (-1: torch's default; 1 is fastest on a busy 2-core box)"
+        "--num-threads",
+        type=int,
+        default=None,
+        help="torch and numpy BLAS threads (-1: their defaults; 1 is fastest on a busy 2-core box)",
     )
     parser.add_argument("--verbose", type=int, default=None, help="verbosity, 0 or 1 [1]")
     return parser
