@@ -21,3 +21,7 @@ hyperparams:
     encoder_hidden_dim: 64
     reconstruction: episode
     reconstruction_rows: 17
+  # the DPMM refits on windows of the newest 10,000 transitions with >= 8 real ones (not on the task-inference
+  # batches, whose old-behaviour windows form clusters of their own): K 2 for the 2 directions on 3 of 3 seeds,
+  # return unchanged (docs/dpmm.md "fit_recent in the loop"). melts_gauss sets these aside (nothing to fit)
+  prior_kwargs: {fit_recent: 10000, fit_min_context: 8}

@@ -67,6 +67,21 @@ def test_baselines_set_aside_melts_only_kwargs():
     assert melts.hyperparams["prior"] == "dpmm" and melts.hyperparams["context_size"] == 16 and not melts.ignored
 
 
+def test_gauss_sets_aside_the_dpmms_fit_settings_of_a_shared_config():
+    params = ["-params", "prior_kwargs:dict(fit_recent=500, fit_min_context=4, fit_interval=300)"]
+    (gauss,), _ = build_experiments(["--algo", "melts_gauss", "--preset", "cpu_sized", "-n", "100", *params])
+    assert gauss.ignored["prior_kwargs"] == {"fit_recent": 500, "fit_min_context": 4}
+    kept = gauss.hyperparams["prior_kwargs"]
+    assert kept["fit_interval"] == 300 and not {"fit_recent", "fit_min_context"} & set(kept)
+    assert gauss.hyperparams["prior"] == "gauss"
+    (dpmm,), _ = build_experiments(["--algo", "melts_dpmm", "--preset", "cpu_sized", "-n", "100", *params])
+    assert {k: dpmm.hyperparams["prior_kwargs"][k] for k in ("fit_recent", "fit_min_context")} == {
+        "fit_recent": 500,
+        "fit_min_context": 4,
+    }
+    assert "prior_kwargs" not in dpmm.ignored
+
+
 @pytest.mark.parametrize(
     ("argv", "expected"),
     [

@@ -75,7 +75,8 @@ def resolve_hyperparams(algo: str, preset: str, hyperparams: dict[str, Any]) -> 
     Merge the preset with the given kwargs and check every name and type against the algorithm's constructor.
 
     For the SB3 baselines, MELTS-only kwargs (a preset's context_size, prior, ...) are set aside so that one
-    config serves all algorithms with the same SAC settings; they are returned as ``ignored``.
+    config serves all algorithms with the same SAC settings, and for the Gaussian prior the DPMM's fit settings
+    (``prior_kwargs``' fit_recent, fit_min_context, dpmm_kwargs); they are returned as ``ignored``.
 
     :return: (the constructor kwargs, the ignored ones)
     """
@@ -117,7 +118,21 @@ def resolve_hyperparams(algo: str, preset: str, hyperparams: dict[str, Any]) -> 
             ignored["policy_kwargs"] = dropped
     if spec.is_melts:
         out["prior"] = spec.prior
+        _set_aside_dpmm_only(out, ignored)
     return out, ignored
+
+
+def _set_aside_dpmm_only(out: dict[str, Any], ignored: dict[str, Any]) -> None:
+    # one config serves melts_dpmm and melts_gauss: the DPMM's fit settings mean nothing to N(0, I), which refuses them
+    from sb3_melts.melts.settings import DPMM_ONLY_PRIOR_KWARGS
+
+    prior_kwargs = out.get("prior_kwargs")
+    if out["prior"] == "dpmm" or not isinstance(prior_kwargs, dict):
+        return
+    dropped = {k: v for k, v in prior_kwargs.items() if k in DPMM_ONLY_PRIOR_KWARGS}
+    if dropped:
+        out["prior_kwargs"] = {k: v for k, v in prior_kwargs.items() if k not in dropped}
+        ignored["prior_kwargs"] = dropped
 
 
 def _policy_class(algo: str, cls: type, policy: Any) -> type:

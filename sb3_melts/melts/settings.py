@@ -122,6 +122,10 @@ class TaskInferenceSettings:
             )
 
 
+#: prior_kwargs that only a fitted prior (``prior="dpmm"``) uses; the Gaussian prior refuses them
+DPMM_ONLY_PRIOR_KWARGS = ("fit_recent", "fit_min_context", "dpmm_kwargs")
+
+
 @dataclasses.dataclass(frozen=True)
 class PriorSettings:
     """
