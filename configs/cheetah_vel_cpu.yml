@@ -2,13 +2,13 @@
 # docs/learning.md. The CPU_SIZED preset with SB3's learned entropy coefficient, one SAC step per 2 env steps,
 # a GRU of 64 and episode reconstruction (z decodes 17 random transitions of its window's episode, which makes
 # the latent a task code rather than a state code: 4x tighter clusters per task), each chosen by measurement there.
-# 150,000 env steps, zero-shot evaluation on the 30 test tasks every
-# 10,000. Baselines on the same SAC settings and budget: --algo melts_gauss | sac | sac_oracle.
+# 200,000 env steps (MELTS stays at the idle return for the first 120,000 on seed 0 and reaches -205.7 at 200,000:
+# docs/learning.md), zero-shot evaluation on the 30 test tasks every 10,000. Baselines on the same SAC settings and budget: --algo melts_gauss | sac | sac_oracle.
 description: "MELTS on MeltsCheetahVel-v0, CPU learning setting (docs/learning.md)"
 algo: melts_dpmm
 env: MeltsCheetahVel-v0
 preset: cpu_sized
-n_timesteps: 150000
+n_timesteps: 200000
 eval_freq: 10000
 eval_episodes: 1
 num_threads: 1
