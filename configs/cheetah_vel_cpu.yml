@@ -2,13 +2,16 @@
 # docs/learning.md. The CPU_SIZED preset with SB3's learned entropy coefficient, one SAC step per 2 env steps,
 # a GRU of 64 and episode reconstruction (z decodes 17 random transitions of its window's episode, which makes
 # the latent a task code rather than a state code: 4x tighter clusters per task), each chosen by measurement there.
-# 200,000 env steps (MELTS stays at the idle return for the first 120,000 on seed 0 and reaches -205.7 at 200,000:
-# docs/learning.md), zero-shot evaluation on the 30 test tasks every 10,000. Baselines on the same SAC settings and budget: --algo melts_gauss | sac | sac_oracle.
+# z' = z in the Bellman target (next_context: same, the reference's choice): with the z of the shifted window the
+# critic's TD loss grew to 40-50 and MELTS stayed at the idle return (-297 at 100k, -206 at 200k); with the same z it
+# stays near the oracle's (1-2) and MELTS reaches -85 at 100k (docs/learning.md). 100,000 env steps, zero-shot
+# evaluation on the 30 test tasks every 10,000. Baselines on the same SAC settings and budget:
+# --algo melts_gauss | sac | sac_oracle.
 description: "MELTS on MeltsCheetahVel-v0, CPU learning setting (docs/learning.md)"
 algo: melts_dpmm
 env: MeltsCheetahVel-v0
 preset: cpu_sized
-n_timesteps: 200000
+n_timesteps: 100000
 eval_freq: 10000
 eval_episodes: 1
 num_threads: 1
@@ -21,3 +24,4 @@ hyperparams:
     encoder_hidden_dim: 64
     reconstruction: episode
     reconstruction_rows: 17
+    next_context: same
