@@ -133,8 +133,15 @@ def main(argv: list[str] | None = None) -> int:
         help="a clustering.json of an earlier run: its baseline rows not run here are quoted in the table "
         "(marked 'quoted'); for reruns after changes that touch only the DPMM-VAE",
     )
+    p.add_argument(
+        "--dpmm-kwargs",
+        default=None,
+        help="JSON dict of sb3_melts.dpmm.DPMM arguments for every DPMM-VAE here (rows and dynamic run), "
+        """e.g. '{"covariance_type": "full"}'; the DPMM-VAE's defaults otherwise""",
+    )
     p.add_argument("--out", default=str(Path(__file__).parent / "results"))
     args = p.parse_args(argv)
+    dpmm_extra = {"dpmm_kwargs": json.loads(args.dpmm_kwargs)} if args.dpmm_kwargs else {}
     th.set_num_threads(1)
     seeds = [int(s) for s in args.seeds.split(",")]
     variants = VARIANTS if args.variants == "all" else [v for v in VARIANTS if v[0] in args.variants.split(",")]
@@ -150,6 +157,7 @@ def main(argv: list[str] | None = None) -> int:
         train, test = data.train_test_split(0.2, seed=seed)
         t_seed = time.perf_counter()
         for name, method, extra in variants:
+            extra = {**extra, **dpmm_extra} if method == "dpmm-vae" else extra
             r = run_method(method, train, test, epochs=args.epochs, seed=seed, **{**DIGITS_DEFAULTS, **extra})
             for k in SCORE_KEYS:
                 rows[name][k].append(float(r.test_scores[k]))
@@ -172,7 +180,15 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.perf_counter()
         dyn_methods = list(METHODS) if args.dynamic_methods == "all" else args.dynamic_methods.split(",")
         curves = dynamic_classes(
-            dyn_methods, train, test, n_epochs=n, switch_epochs=switch, seed=seeds[0], verbose=1, **DIGITS_DEFAULTS
+            dyn_methods,
+            train,
+            test,
+            n_epochs=n,
+            switch_epochs=switch,
+            seed=seeds[0],
+            verbose=1,
+            **DIGITS_DEFAULTS,
+            **dpmm_extra,
         )
         dyn_seconds = time.perf_counter() - t0
         if args.quote:

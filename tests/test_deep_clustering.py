@@ -79,6 +79,19 @@ def test_dpmm_vae_finds_the_three_classes(kl, data):
         assert np.abs(imgs[:, 0] - mean_of_cluster).mean() < 0.15
 
 
+def test_dpmm_vae_with_full_covariances_fits_and_finds_the_classes(data):
+    images, labels = data
+    model = DPMMVAE(dpmm_kwargs={"covariance_type": "full"}, random_state=0, epochs=8, warmup_epochs=3, **SMALL).fit(images)
+    assert all(np.isfinite(h["loss"]) for h in model.history_)
+    _, means, covs = model.cluster_distributions()
+    assert covs.shape == (means.shape[0], 4, 4)
+    assert clustering_scores(labels, model.predict(images))["hungarian_accuracy"] >= 0.9
+    mu = th.as_tensor(model.transform(images[:8]), dtype=th.float32)
+    kl = model._kl(mu, th.zeros_like(mu), mu)
+    assert th.all(th.isfinite(kl)) and th.all(kl >= 0)
+    assert all(imgs.shape == (2, 1, 8, 8) for imgs in model.sample(n_per_cluster=2, seed=0).values())
+
+
 def test_dpmm_vae_kl_uses_the_fitted_clusters(data):
     images, _ = data
     model = DPMMVAE(random_state=0, epochs=4, warmup_epochs=1, **SMALL).fit(images)

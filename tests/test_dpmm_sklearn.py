@@ -17,7 +17,8 @@ def _expected_failed(estimator):
 
 
 @parametrize_with_checks(
-    [DPMM(), DPMM(birth_min_size=4.0, n_laps=3, birth_stop_lap=3)], expected_failed_checks=_expected_failed
+    [DPMM(), DPMM(birth_min_size=4.0, n_laps=3, birth_stop_lap=3), DPMM(covariance_type="full", birth_min_size=4.0)],
+    expected_failed_checks=_expected_failed,
 )
 def test_scikit_learn_estimator_checks(estimator, check):
     check(estimator)

@@ -155,7 +155,7 @@ class VAEClusterer(ClusterMixin, TransformerMixin, BaseEstimator, ABC):
 
     @abstractmethod
     def cluster_distributions(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(weights (K,), means (K, D), variances (K, D))`` of the clusters in latent space."""
+        """``(weights (K,), means (K, D), variances (K, D) or full covariances (K, D, D))`` of the clusters in latent space."""
 
     def _prior_parameters(self) -> list[th.nn.Parameter]:
         """Learnable prior parameters optimised with the VAE (none by default)."""
@@ -382,7 +382,7 @@ class VAEClusterer(ClusterMixin, TransformerMixin, BaseEstimator, ABC):
         self, n_per_cluster: int = 8, clusters: list[int] | None = None, seed: int | None = None
     ) -> dict[int, np.ndarray]:
         """
-        Generate images from individual clusters: z ~ N(mean_k, diag variances_k), decoded (the paper's Fig. 10).
+        Generate images from individual clusters: z ~ N(mean_k, variances_k), decoded (the paper's Fig. 10).
 
         :param n_per_cluster: images per cluster
         :param clusters: which clusters (all by default, largest weight first)
@@ -401,7 +401,9 @@ class VAEClusterer(ClusterMixin, TransformerMixin, BaseEstimator, ABC):
         rng = np.random.default_rng(seed)
         out = {}
         for c in clusters:
-            z = means[c] + np.sqrt(variances[c]) * rng.standard_normal((n_per_cluster, int(self.latent_dim)))
+            eps = rng.standard_normal((n_per_cluster, int(self.latent_dim)))
+            # variances: (K, D) diagonal, or (K, D, D) full covariances (a DPMM-VAE with covariance_type="full")
+            z = means[c] + (eps @ np.linalg.cholesky(variances[c]).T if variances.ndim == 3 else np.sqrt(variances[c]) * eps)
             out[c] = self.decode(z)
         return out
 

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sb3_melts.dpmm import full_cov
 from sb3_melts.dpmm.elbo import (
     LOG_2PI,
     NormalGammaPrior,
@@ -179,11 +180,12 @@ class _TargetAtoms:
         self.r = state.R[self.rows, k]
         self.X, self.X2 = state.X[self.rows], state.X2[self.rows]
         h_atoms = -np.sum(self.r * np.log(self.r))
+        floor = full_cov.moment_floor(state.X.shape[1]) if state.prior.full else 0.0  # off-diagonals may be negative
         # The remainder stays, as a whole, on one new component (the largest): exact, and no pass over all N points.
         self.rem = (
             max(state.N[k] - self.r.sum(), 0.0),
             state.Sx[k] - self.r @ self.X,
-            np.maximum(state.Sxx[k] - self.r @ self.X2, 0.0),
+            np.maximum(state.Sxx[k] - self.r @ self.X2, floor),
             max(state.H[k] - h_atoms, 0.0),
         )
 
@@ -305,7 +307,7 @@ def _accept_birth(
     B, D = state.n_batches, state.X.shape[1]
     state.Nb = np.hstack((state.Nb, np.zeros((B, n_new))))
     state.Sxb = np.concatenate((state.Sxb, np.zeros((B, n_new, D))), axis=1)
-    state.Sxxb = np.concatenate((state.Sxxb, np.zeros((B, n_new, D))), axis=1)
+    state.Sxxb = np.concatenate((state.Sxxb, np.zeros((B, n_new, state.X2.shape[1]))), axis=1)
     state.Hb = np.hstack((state.Hb, np.zeros((B, n_new))))
     state.recompute_columns(np.concatenate(([k], np.arange(state.n_components - n_new, state.n_components))))
     state.permute(state.sorted_order())

@@ -1,5 +1,5 @@
 """
-The DP mixture of diagonal Gaussians: Normal-Gamma prior, global (posterior) step, local step and ELBO terms.
+The DP mixture of Gaussians: Normal-Gamma prior, global (posterior) step, local step and ELBO terms.
 
 All functions are pure numpy (float64) and vectorised over the K components. The notation follows
 ``docs/reference.md#34-bnpys-memoized-vb`` (bnpy's ``DPMixtureModel`` + ``DiagGaussObsModel``):
@@ -10,6 +10,10 @@ All functions are pure numpy (float64) and vectorised over the K components. The
 
 The ELBO is L = L_data + L_alloc + L_entropy, each evaluated at the optimal global parameters of the given sufficient
 statistics (so the linear "slack" terms of the bound vanish).
+
+Full covariances (``covariance_type="full"``): the prior's ``beta`` is then a (D, D) Wishart scale matrix, the second
+moments are flattened outer products (``state_X2(..., full=True)``) and the functions below hand the Normal-Wishart
+parts to ``full_cov.py``; nothing else changes.
 """
 
 from __future__ import annotations
@@ -19,6 +23,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import digamma, gammaln
 
+from sb3_melts.dpmm import full_cov
+
 LOG_2PI = float(np.log(2.0 * np.pi))
 LOG_2 = float(np.log(2.0))
 
@@ -26,12 +32,13 @@ LOG_2 = float(np.log(2.0))
 @dataclass(frozen=True)
 class NormalGammaPrior:
     """
-    Diagonal Normal-Gamma prior shared by all components.
+    Diagonal Normal-Gamma prior shared by all components, or the Normal-Wishart prior when ``beta`` is a matrix.
 
     :param nu: degrees of freedom (scalar, shared by all dimensions)
     :param kappa: pseudo-count of the mean (scalar)
     :param m: prior mean, shape (D,)
-    :param beta: prior rate, shape (D,); E[sigma^2_d] = beta_d / (nu - 2)
+    :param beta: prior rate, shape (D,); E[sigma^2_d] = beta_d / (nu - 2). Full covariances: the Wishart scale
+        matrix B0, shape (D, D); E[Sigma] = B0 / (nu - D - 1)
     """
 
     nu: float
@@ -43,6 +50,10 @@ class NormalGammaPrior:
     def dim(self) -> int:
         return int(self.m.shape[0])
 
+    @property
+    def full(self) -> bool:
+        return self.beta.ndim == 2
+
 
 def make_prior(
     dim: int,
@@ -51,6 +62,7 @@ def make_prior(
     nu0: float | None = None,
     ecov_mat: str = "eye",
     X: np.ndarray | None = None,
+    covariance_type: str = "diag",
 ) -> NormalGammaPrior:
     """
     Build bnpy's DiagGauss prior: nu0 = max(nu0, D + 2), m0 = 0, beta0 = diag(E[Sigma]) * (nu0 - 2).
@@ -61,6 +73,7 @@ def make_prior(
     :param nu0: prior degrees of freedom; ``None`` gives D + 2 (values below D + 2 are raised to it, as bnpy does)
     :param ecov_mat: ``"eye"`` (E[Sigma] = sF * I) or ``"covdata"`` (E[Sigma] = sF * diag(var(X)))
     :param X: the data, needed for ``ecov_mat="covdata"``
+    :param covariance_type: ``"diag"`` (Normal-Gamma) or ``"full"`` (Normal-Wishart with the same E[Sigma], diagonal)
     :return: the prior
     """
     nu = float(dim + 2) if nu0 is None else max(float(nu0), float(dim + 2))
@@ -75,7 +88,8 @@ def make_prior(
         ecov = float(s_f) * var
     else:
         raise ValueError(f"ecov_mat must be 'eye' or 'covdata', got {ecov_mat!r}")
-    return NormalGammaPrior(nu=nu, kappa=float(kappa0), m=np.zeros(dim), beta=ecov * (nu - 2.0))
+    beta = full_cov.prior_scale(ecov, nu) if covariance_type == "full" else ecov * (nu - 2.0)
+    return NormalGammaPrior(nu=nu, kappa=float(kappa0), m=np.zeros(dim), beta=beta)
 
 
 @dataclass
@@ -83,7 +97,7 @@ class Posterior:
     """
     Per-component Normal-Gamma posteriors and stick-breaking Beta posteriors.
 
-    Shapes: ``nu``, ``kappa``, ``eta1``, ``eta0``: (K,); ``m``, ``beta``: (K, D).
+    Shapes: ``nu``, ``kappa``, ``eta1``, ``eta0``: (K,); ``m``, ``beta``: (K, D) (``beta``: (K, D, D) when full).
     """
 
     nu: np.ndarray
@@ -98,9 +112,20 @@ class Posterior:
         return int(self.nu.shape[0])
 
     @property
-    def expected_var(self) -> np.ndarray:
-        """E[sigma^2_kd] = beta_kd / (nu_k - 2), shape (K, D)."""
+    def full(self) -> bool:
+        return self.beta.ndim == 3
+
+    @property
+    def expected_cov(self) -> np.ndarray:
+        """E[Sigma_k]: shape (K, D) of variances (diagonal) or (K, D, D) (full)."""
+        if self.full:
+            return self.beta / (self.nu[:, None, None] - self.beta.shape[-1] - 1.0)
         return self.beta / (self.nu[:, None] - 2.0)
+
+    @property
+    def expected_var(self) -> np.ndarray:
+        """E[sigma^2_kd] = beta_kd / (nu_k - 2) (the diagonal of E[Sigma_k] when full), shape (K, D)."""
+        return np.diagonal(self.expected_cov, axis1=1, axis2=2) if self.full else self.expected_cov
 
 
 def stick_params(counts: np.ndarray, gamma0: float) -> tuple[np.ndarray, np.ndarray]:
@@ -123,9 +148,12 @@ def global_step(prior: NormalGammaPrior, gamma0: float, N: np.ndarray, Sx: np.nd
     :param gamma0: DP concentration
     :param N: soft counts, shape (K,)
     :param Sx: sum_n r_nk x_n, shape (K, D)
-    :param Sxx: sum_n r_nk x_n^2 (elementwise), shape (K, D)
+    :param Sxx: sum_n r_nk x_n^2 (elementwise), shape (K, D); full: the flattened sum of outer products (K, D * D)
     :return: the posterior
     """
+    if prior.full:
+        nu, kappa, m, B = full_cov.posterior(prior.nu, prior.kappa, prior.m, prior.beta, N, Sx, Sxx)
+        return Posterior(nu, kappa, m, B, *stick_params(N, gamma0))
     nu = prior.nu + N
     kappa = prior.kappa + N
     m = (prior.kappa * prior.m + Sx) / kappa[:, None]
@@ -184,8 +212,11 @@ def loglik_coefficients(post: Posterior) -> tuple[np.ndarray, np.ndarray, np.nda
     :func:`expected_loglik` as a quadratic in the point: ``const_k - 0.5 * x2 @ prec_k + x @ pm_k``.
 
     :param post: posterior
-    :return: ``const`` (K,), ``prec`` = E[lambda] (K, D) and ``pm`` = E[lambda] * m (K, D)
+    :return: ``const`` (K,), ``prec`` = E[lambda] (K, D) and ``pm`` = E[lambda] * m (K, D); full: ``prec`` is the
+        flattened E[Lambda] (K, D * D), for the flattened outer products ``x2``
     """
+    if post.full:
+        return full_cov.loglik_coefficients(post.nu, post.kappa, post.m, post.beta)
     D = post.m.shape[1]
     elog_lam = digamma(post.nu / 2.0)[:, None] + LOG_2 - np.log(post.beta)  # (K, D)
     prec = post.nu[:, None] / post.beta  # E[lambda], (K, D)
@@ -199,10 +230,12 @@ def log_normalizer(nu: np.ndarray, beta: np.ndarray, kappa: np.ndarray) -> np.nd
     bnpy's c(nu, beta, kappa) = -(nu/2) log 2 - lnGamma(nu/2) + (1/2) log kappa + (nu/2) log beta, summed over d.
 
     :param nu: shape (K,)
-    :param beta: shape (K, D)
+    :param beta: shape (K, D), or (K, D, D) for full covariances (then Normal-Wishart's normaliser)
     :param kappa: shape (K,)
     :return: shape (K,)
     """
+    if beta.ndim == 3:
+        return full_cov.log_normalizer(nu, beta, kappa)
     D = beta.shape[-1]
     return D * (-0.5 * nu * LOG_2 - gammaln(0.5 * nu) + 0.5 * np.log(kappa)) + 0.5 * nu * np.log(beta).sum(-1)
 
@@ -330,3 +363,24 @@ def pair_merge_data_gain(prior: NormalGammaPrior, N: np.ndarray, Sx: np.ndarray,
     c0 = float(log_normalizer(np.array([prior.nu]), prior.beta[None, :], np.array([prior.kappa]))[0])
     out[ia, ib] = c_single[ia] + c_single[ib] - c0 - c_pair
     return out
+
+
+def plugin_log_density(X: np.ndarray, weights: np.ndarray, means: np.ndarray, covariances: np.ndarray) -> np.ndarray:
+    """
+    log sum_k weights_k N(x | means_k, covariances_k) per point.
+
+    :param X: shape (N, D)
+    :param weights: shape (K,)
+    :param means: shape (K, D)
+    :param covariances: shape (K, D) (variances) or (K, D, D)
+    :return: shape (N,)
+    """
+    if covariances.ndim == 3:
+        log_p = full_cov.log_gaussians(X, means, covariances) + np.log(weights)[None, :]
+    else:
+        log_det = np.sum(np.log(covariances), axis=1)
+        prec = 1.0 / covariances
+        quad = (X * X) @ prec.T - 2.0 * X @ (means * prec).T + np.sum(means**2 * prec, axis=1)[None, :]
+        log_p = np.log(weights)[None, :] - 0.5 * (X.shape[1] * LOG_2PI + log_det[None, :] + quad)
+    top = np.max(log_p, axis=1, keepdims=True)
+    return (top + np.log(np.sum(np.exp(log_p - top), axis=1, keepdims=True)))[:, 0]

@@ -15,13 +15,13 @@ from sklearn.utils.validation import check_is_fitted, validate_data
 
 from sb3_melts.dpmm import persistence
 from sb3_melts.dpmm.elbo import (
-    LOG_2PI,
     elbo_terms,
     expected_log_pi,
     expected_weights,
     local_step,
     loglik_coefficients,
     make_prior,
+    plugin_log_density,
 )
 from sb3_melts.dpmm.memo import MemoState, state_X2
 from sb3_melts.dpmm.birth import BirthSettings, try_birth
@@ -37,8 +37,8 @@ _CONSTANT_SPREAD = 1e-12
 
 class DPMM(ClusterMixin, DensityMixin, BaseEstimator):
     """
-    Dirichlet process mixture of diagonal Gaussians fitted by memoized online variational Bayes with birth, merge
-    and delete moves (Hughes & Sudderth 2013, as in bnpy's ``memoVB`` with ``DPMixtureModel`` + ``DiagGauss``).
+    Dirichlet process mixture of diagonal (or full-covariance) Gaussians fitted by memoized online variational Bayes
+    with birth, merge and delete moves (Hughes & Sudderth 2013, as bnpy's ``memoVB``, ``DPMixtureModel`` + ``DiagGauss``).
 
     The schedule is the one MELTS passes to bnpy (gamma0 = 5, 5 batches, 2 laps, births in lap 1 with 4 fresh components
     and a minimum size of 16, merges in lap 2, one component at the start). The prior is centred on the data and scaled
@@ -48,6 +48,8 @@ class DPMM(ClusterMixin, DensityMixin, BaseEstimator):
     components get delete moves.
 
     :param gamma0: concentration of the stick-breaking prior Beta(1, gamma0)
+    :param covariance_type: ``"diag"``: a Normal-Gamma per dimension (bnpy's ``DiagGauss``, MELTS); ``"full"``: a
+        Normal-Wishart per component with the same prior E[Sigma] (diagonal), for correlated clusters (D^2 statistics)
     :param sF: prior expected variance per dimension (bnpy's ``sF``), in units of the data's variance with
         ``ecov_mat="covdata"`` (1: the prior expects clusters as wide as the data, as scikit-learn's mixtures)
     :param ecov_mat: ``"eye"``: the prior's E[sigma^2] is sF in every dimension, whatever the data's scale (bnpy's
@@ -82,6 +84,7 @@ class DPMM(ClusterMixin, DensityMixin, BaseEstimator):
 
     _parameter_constraints: dict[str, list[Any]] = {
         "gamma0": [Interval(Real, 0, None, closed="neither")],
+        "covariance_type": [StrOptions({"diag", "full"})],
         "sF": [Interval(Real, 0, None, closed="neither")],
         "ecov_mat": [StrOptions({"eye", "covdata"})],
         "prior_mean": [StrOptions({"zero", "data"})],
@@ -111,6 +114,7 @@ class DPMM(ClusterMixin, DensityMixin, BaseEstimator):
     def __init__(
         self,
         gamma0: float = 5.0,
+        covariance_type: Literal["diag", "full"] = "diag",
         sF: float = 1.0,
         ecov_mat: Literal["eye", "covdata"] = "covdata",
         prior_mean: Literal["zero", "data"] = "data",
@@ -137,6 +141,7 @@ class DPMM(ClusterMixin, DensityMixin, BaseEstimator):
         random_state: int | np.random.Generator | None = None,
     ) -> None:
         self.gamma0 = gamma0
+        self.covariance_type = covariance_type
         self.sF = sF
         self.ecov_mat = ecov_mat
         self.prior_mean = prior_mean
@@ -270,11 +275,11 @@ class DPMM(ClusterMixin, DensityMixin, BaseEstimator):
         n, d = X.shape
         if warm:
             # the current clusters' responsibilities, in the scaling they were fitted in
-            Xw, X2w = self._moments(X, V, self._center, self._scale)
+            Xw, X2w = self._moments(X, V, self._center, self._scale, self._prior.full)
             resp_warm, _ = local_step(Xw, self._post, X2w)
         center, scale = self._data_scaling(X, V)
         Xs, Vs = (X - center) / scale, None if V is None else V / scale**2
-        prior = make_prior(d, self.sF, self.kappa0, self.nu0, "eye")
+        prior = make_prior(d, self.sF, self.kappa0, self.nu0, "eye", covariance_type=self.covariance_type)
         if not warm:
             self._next_uid = 0
             self.n_fits_ = 0
@@ -322,13 +327,15 @@ class DPMM(ClusterMixin, DensityMixin, BaseEstimator):
             if sort_move(state):
                 record()
         self._finish(state, trace, prior, center, scale)
-        self.labels_ = np.argmax(local_step(Xs, self._post, state_X2(Xs, Vs))[0], axis=1).astype(np.int64)
+        self.labels_ = np.argmax(local_step(Xs, self._post, state_X2(Xs, Vs, prior.full))[0], axis=1).astype(np.int64)
 
     @staticmethod
-    def _moments(X: np.ndarray, V: np.ndarray | None, center: np.ndarray, scale: np.ndarray) -> tuple[np.ndarray, ...]:
+    def _moments(
+        X: np.ndarray, V: np.ndarray | None, center: np.ndarray, scale: np.ndarray, full: bool
+    ) -> tuple[np.ndarray, ...]:
         """The data and their second moments (plus the variances, for distributions) in the prior's coordinates."""
         Xs = (X - center) / scale
-        return Xs, state_X2(Xs, None if V is None else V / scale**2)
+        return Xs, state_X2(Xs, None if V is None else V / scale**2, full)
 
     def _birth_settings(self) -> BirthSettings:
         return BirthSettings(
@@ -396,7 +403,7 @@ class DPMM(ClusterMixin, DensityMixin, BaseEstimator):
         self.n_components_ = int(post.n_components)
         self.weights_ = expected_weights(post.eta1, post.eta0)
         self.means_ = post.m * self._scale + self._center
-        self.covariances_ = post.expected_var * self._scale**2
+        self.covariances_ = post.expected_cov * (np.outer(self._scale, self._scale) if post.full else self._scale**2)
         self.counts_ = self._stats[0].copy()
 
     # ----------------------------------------------------------------------------------------------------------------
@@ -412,7 +419,7 @@ class DPMM(ClusterMixin, DensityMixin, BaseEstimator):
         """
         check_is_fitted(self)
         X = self._validate_X(X, reset=False)
-        Xs, X2s = self._moments(X, self._validate_var(X_var, X), self._center, self._scale)
+        Xs, X2s = self._moments(X, self._validate_var(X_var, X), self._center, self._scale, self._post.full)
         resp, _ = local_step(Xs, self._post, X2s)
         return resp
 
@@ -431,32 +438,28 @@ class DPMM(ClusterMixin, DensityMixin, BaseEstimator):
         What :meth:`predict_proba` computes the responsibilities from, for callers that compute them elsewhere (in
         torch, on the latents' device): with ``xs = (x - center) / scale``, the log-responsibilities of a point are
         ``bias + xs @ linear.T - 0.5 * (xs ** 2) @ quadratic.T`` up to a constant per point (then a softmax over the
-        components).
+        components); with full covariances ``quadratic`` is (n_components_, n_features, n_features) and the last term
+        is ``-0.5 * xs_k^T quadratic_k xs_k``.
 
         :return: float64 arrays ``center``, ``scale`` (n_features,), ``bias`` (n_components_,), ``linear`` and
             ``quadratic`` (n_components_, n_features)
         """
         check_is_fitted(self)
         const, prec, pm = loglik_coefficients(self._post)
+        prec = prec.reshape(prec.shape[0], *self._post.beta.shape[1:])
         bias = const + expected_log_pi(self._post.eta1, self._post.eta0)
         return {"center": self._center.copy(), "scale": self._scale.copy(), "bias": bias, "linear": pm, "quadratic": prec}
 
     def score_samples(self, X: Any) -> np.ndarray:
         """
-        Log-density of every point under the plug-in mixture sum_k weights_k N(x | means_k, diag covariances_k).
+        Log-density of every point under the plug-in mixture sum_k weights_k N(x | means_k, covariances_k).
 
         :param X: data, shape (n_samples, n_features)
         :return: shape (n_samples,)
         """
         check_is_fitted(self)
         X = self._validate_X(X, reset=False)
-        var = self.covariances_
-        log_det = np.sum(np.log(var), axis=1)
-        prec = 1.0 / var
-        quad = (X * X) @ prec.T - 2.0 * X @ (self.means_ * prec).T + np.sum(self.means_**2 * prec, axis=1)[None, :]
-        log_p = np.log(self.weights_)[None, :] - 0.5 * (X.shape[1] * LOG_2PI + log_det[None, :] + quad)
-        top = np.max(log_p, axis=1, keepdims=True)
-        return (top + np.log(np.sum(np.exp(log_p - top), axis=1, keepdims=True)))[:, 0]
+        return plugin_log_density(X, self.weights_, self.means_, self.covariances_)
 
     def score(self, X: Any, y: Any = None) -> float:
         """Mean log-density per point (scikit-learn convention; ``y`` is ignored)."""

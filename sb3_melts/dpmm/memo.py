@@ -11,11 +11,17 @@ from __future__ import annotations
 
 import numpy as np
 
+from sb3_melts.dpmm import full_cov
 from sb3_melts.dpmm.elbo import NormalGammaPrior, Posterior, elbo, entropy_of_resp, local_step
 
 
-def state_X2(X: np.ndarray, X_var: np.ndarray | None) -> np.ndarray:
-    """E[x^2] per point and dimension: x^2, plus the variance when the points are distributions."""
+def state_X2(X: np.ndarray, X_var: np.ndarray | None, full: bool = False) -> np.ndarray:
+    """
+    E[x^2] per point and dimension: x^2, plus the variance when the points are distributions; with ``full``, the
+    flattened E[x x^T] (N, D * D) instead.
+    """
+    if full:
+        return full_cov.outer_moments(X, X_var)
     return X * X if X_var is None else X * X + X_var
 
 
@@ -45,7 +51,7 @@ class MemoState:
         X_var: np.ndarray | None = None,
     ) -> None:
         self.X = X
-        self.X2 = state_X2(X, X_var)
+        self.X2 = state_X2(X, X_var, prior.full)
         self.bounds = bounds
         self.prior = prior
         self.gamma0 = gamma0
@@ -54,7 +60,7 @@ class MemoState:
         B, K, D = self.n_batches, self.R.shape[1], X.shape[1]
         self.Nb = np.zeros((B, K))
         self.Sxb = np.zeros((B, K, D))
-        self.Sxxb = np.zeros((B, K, D))
+        self.Sxxb = np.zeros((B, K, self.X2.shape[1]))
         self.Hb = np.zeros((B, K))
         self.recompute_all()
 

@@ -97,6 +97,7 @@ def load_state_dict(model: DPMM, state: dict[str, Any]) -> DPMM:
         params["nu0"] = None
     if "center" not in state:  # written before the data-dependent prior existed: its mean was 0
         params.setdefault("prior_mean", "zero")
+    params.setdefault("covariance_type", "diag")  # written before full covariances existed
     rs = params.pop("random_state", -1)
     params["random_state"] = int(rs) if rs is not None and int(rs) >= 0 else None
     if "rng_state" in state and params["random_state"] is None:  # a Generator (or None, in older state dicts)
@@ -116,9 +117,15 @@ def load_state_dict(model: DPMM, state: dict[str, Any]) -> DPMM:
         model.set_params(**old)  # a rejected state must not leave its parameters behind
         raise
     d = int(state["n_features_in"])
+    full = model.covariance_type == "full"
+    prior_beta = np.asarray(state["prior_beta"], dtype=np.float64).copy()
+    if prior_beta.shape != ((d, d) if full else (d,)):
+        raise ValueError(
+            f"state dict prior_beta has shape {prior_beta.shape}, not that of covariance_type={model.covariance_type!r}"
+        )
     counts = np.asarray(state["counts"], dtype=np.float64)
     sx = np.asarray(state["sum_x"], dtype=np.float64).reshape(-1, d)
-    sxx = np.asarray(state["sum_xx"], dtype=np.float64).reshape(-1, d)
+    sxx = np.asarray(state["sum_xx"], dtype=np.float64).reshape(-1, d * d if full else d)
     ent = np.asarray(state["entropy"], dtype=np.float64)
     if not (counts.shape[0] == sx.shape[0] == sxx.shape[0] == ent.shape[0] >= 1):
         raise ValueError("state dict statistics have inconsistent numbers of components")
@@ -126,7 +133,7 @@ def load_state_dict(model: DPMM, state: dict[str, Any]) -> DPMM:
         nu=float(state["prior_nu"]),
         kappa=float(state["prior_kappa"]),
         m=np.asarray(state["prior_m"], dtype=np.float64).copy(),
-        beta=np.asarray(state["prior_beta"], dtype=np.float64).copy(),
+        beta=prior_beta,
     )
     # state dicts written before the data scaling existed describe the data as they were (centre 0, scale 1)
     model._center = np.asarray(state.get("center", np.zeros(d)), dtype=np.float64).reshape(d).copy()

@@ -3,11 +3,11 @@
 Two priors share one interface, so the algorithm never branches on which one it has:
 
 * :class:`GaussianPrior`: N(0, I), the paper's MELTS-Gauss.
-* :class:`DPMMPrior`: a Dirichlet process mixture of diagonal Gaussians (:class:`sb3_melts.dpmm.DPMM`), the paper's
-  MELTS-DPMM. Until its first fit it is N(0, I), as in the reference. After a fit, each latent's KL is taken to the
-  cluster it most likely belongs to (``kl_assignment="hard"``, eq. 28) or to every cluster weighted by its
-  responsibilities (``"soft"``, eq. 29). The responsibilities are constants: gradients flow only through the encoder's
-  mean and log-variance.
+* :class:`DPMMPrior`: a Dirichlet process mixture of diagonal (or, with ``covariance_type="full"``, full-covariance)
+  Gaussians (:class:`sb3_melts.dpmm.DPMM`), the paper's MELTS-DPMM. Until its first fit it is N(0, I), as in the
+  reference. After a fit, each latent's KL is taken to the cluster it most likely belongs to (``kl_assignment="hard"``,
+  eq. 28) or to every cluster weighted by its responsibilities (``"soft"``, eq. 29). The responsibilities are
+  constants: gradients flow only through the encoder's mean and log-variance.
 """
 
 from __future__ import annotations
@@ -63,6 +63,36 @@ def kl_diag_gaussians(mu: th.Tensor, logvar: th.Tensor, means: th.Tensor, varian
     log_det = th.log(variances).sum(dim=1) - logvar.sum(dim=1, keepdim=True)  # log|V_k| - log|S_b|
     kl = 0.5 * (log_det + trace_term + mahalanobis - mu.shape[1])
     # The expanded square can dip a hair below zero in float32 when q matches a component exactly.
+    return kl.clamp_min(0.0)
+
+
+def kl_diag_full_gaussians(mu: th.Tensor, logvar: th.Tensor, means: th.Tensor, covariances: th.Tensor) -> th.Tensor:
+    """
+    KL(N(mu_b, diag exp(logvar_b)) || N(means_k, covariances_k)) for every pair (b, k), by Cholesky factors.
+
+    The factors are taken in float64 (once per call, K small D x D matrices) and the result is in ``mu``'s dtype.
+
+    :param mu: (B, D) posterior means
+    :param logvar: (B, D) posterior log-variances
+    :param means: (K, D) component means
+    :param covariances: (K, D, D) component covariances (positive definite)
+    :return: (B, K) KL divergences
+    """
+    d = mu.shape[1]
+    if covariances.dim() != 3 or tuple(covariances.shape[1:]) != (d, d) or tuple(means.shape) != (covariances.shape[0], d):
+        raise ValueError(
+            f"means and covariances must have shapes (K, {d}) and (K, {d}, {d}), "
+            f"got {tuple(means.shape)} and {tuple(covariances.shape)}"
+        )
+    chol = th.linalg.cholesky(covariances.to(th.float64))
+    eye = th.eye(d, dtype=th.float64, device=chol.device).expand_as(chol)
+    chol_inv = th.linalg.solve_triangular(chol, eye, upper=False)  # Sigma^-1 = chol_inv^T chol_inv
+    log_det_p = 2.0 * th.log(th.diagonal(chol, dim1=-2, dim2=-1)).sum(dim=1).to(mu.dtype)
+    chol_inv = chol_inv.to(mu.dtype)
+    trace_term = logvar.exp() @ chol_inv.pow(2).sum(dim=1).T  # sum_d s2_bd (Sigma_k^-1)_dd
+    # the whitened differences, not the expanded square: no cancellation in float32 near a component's mean
+    white = th.einsum("kij,bkj->bki", chol_inv, mu[:, None, :] - means.to(mu.dtype)[None, :, :])
+    kl = 0.5 * (log_det_p[None, :] - logvar.sum(dim=1, keepdim=True) + trace_term + white.pow(2).sum(dim=2) - d)
     return kl.clamp_min(0.0)
 
 
@@ -129,7 +159,8 @@ class GaussianPrior:
 
 class DPMMPrior(GaussianPrior):
     """
-    A Dirichlet process mixture of diagonal Gaussians over z, refitted (warm-started) on recent latents.
+    A Dirichlet process mixture of Gaussians over z (diagonal unless ``dpmm_kwargs`` sets ``covariance_type="full"``),
+    refitted (warm-started) on recent latents.
 
     :param latent_dim: dimension of z
     :param kl_assignment: ``"soft"``: KL_n = sum_k r_nk KL(q_n || N(m_k, diag s_k^2)) (eq. 29);
@@ -230,7 +261,10 @@ class DPMMPrior(GaussianPrior):
             return kl_standard_normal(mu, logvar)
         params = self._fitted_tensors(mu.device)
         resp = self._torch_responsibilities(mu if z is None else z, params).to(mu.dtype)
-        kl_all = kl_diag_gaussians(mu, logvar, params["means"].to(mu.dtype), params["variances"].to(mu.dtype))  # (B, K)
+        if params["variances"].dim() == 3:
+            kl_all = kl_diag_full_gaussians(mu, logvar, params["means"], params["variances"])
+        else:
+            kl_all = kl_diag_gaussians(mu, logvar, params["means"].to(mu.dtype), params["variances"].to(mu.dtype))
         if self.kl_assignment == "hard":
             return kl_all.gather(1, resp.argmax(dim=1, keepdim=True)).squeeze(1)
         return (resp * kl_all).sum(dim=1)
@@ -251,7 +285,12 @@ class DPMMPrior(GaussianPrior):
         next refit of the prior names it.
         """
         xs = (z.detach().to(th.float64) - params["center"]) / params["scale"]
-        log_resp = params["bias"] + xs @ params["linear"].T - 0.5 * (xs * xs) @ params["quadratic"].T
+        quad = params["quadratic"]
+        if quad.dim() == 3:  # full covariances: xs^T E[Lambda_k] xs as (vec xs xs^T) @ vec(E[Lambda_k])
+            quad_term = (xs[:, :, None] * xs[:, None, :]).flatten(1) @ quad.flatten(1).T
+        else:
+            quad_term = (xs * xs) @ quad.T
+        log_resp = params["bias"] + xs @ params["linear"].T - 0.5 * quad_term
         return th.softmax(log_resp, dim=1)
 
     def state_dict(self) -> dict[str, Any]:
