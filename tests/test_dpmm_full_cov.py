@@ -179,3 +179,23 @@ def test_full_prior_kl_and_responsibilities_match_the_estimator():
     assert kl.shape == (40,) and th.all(th.isfinite(kl)) and th.all(kl >= 0)
     loaded = DPMMPrior(3, dpmm_kwargs={"covariance_type": "full"}).load_state_dict(prior.state_dict())
     th.testing.assert_close(loaded.kl(z, th.full_like(z, -1.0), z), kl)
+
+
+def test_full_expected_loglik_matches_monte_carlo():
+    # E_q[log N(x | mu, Lambda^-1)] under the Normal-Wishart posterior, against samples of (mu, Lambda)
+    from sb3_melts.dpmm.elbo import expected_loglik, global_step
+    from sb3_melts.dpmm.full_cov import outer_moments
+
+    rng = np.random.default_rng(2)
+    D = 3
+    X = rng.normal(size=(30, D)) @ rng.normal(size=(D, D))
+    prior = make_prior(D, 1.0, kappa0=0.3, covariance_type="full")
+    post = global_step(prior, 1.0, np.array([30.0]), X.sum(0)[None], (X.T @ X).reshape(1, -1))
+    x = rng.normal(size=(4, D))
+    got = expected_loglik(x, post, outer_moments(x))[:, 0]
+    lams = stats.wishart(df=post.nu[0], scale=np.linalg.inv(post.beta[0])).rvs(20000, random_state=rng)
+    chol = np.linalg.cholesky(np.linalg.inv(post.kappa[0] * lams))
+    mus = post.m[0] + np.einsum("sij,sj->si", chol, rng.normal(size=(len(lams), D)))
+    diff = x[None, :, :] - mus[:, None, :]
+    logp = 0.5 * (np.linalg.slogdet(lams)[1][:, None] - D * np.log(2 * np.pi) - np.einsum("snd,sde,sne->sn", diff, lams, diff))
+    np.testing.assert_allclose(got, logp.mean(0), atol=0.03)
