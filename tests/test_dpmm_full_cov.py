@@ -179,6 +179,13 @@ def test_full_prior_kl_and_responsibilities_match_the_estimator():
     assert kl.shape == (40,) and th.all(th.isfinite(kl)) and th.all(kl >= 0)
     loaded = DPMMPrior(3, dpmm_kwargs={"covariance_type": "full"}).load_state_dict(prior.state_dict())
     th.testing.assert_close(loaded.kl(z, th.full_like(z, -1.0), z), kl)
+    # hard assignment: the KL to the most responsible cluster, which a soft KL averages over
+    loaded.kl_assignment = "hard"
+    kl_all = kl_diag_full_gaussians(
+        z, th.full_like(z, -1.0), *(th.as_tensor(a) for a in (prior.dpmm.means_, prior.dpmm.covariances_))
+    )
+    best = th.as_tensor(resp.argmax(1))
+    th.testing.assert_close(loaded.kl(z, th.full_like(z, -1.0), z), kl_all[th.arange(40), best], rtol=1e-4, atol=1e-4)
 
 
 def test_full_expected_loglik_matches_monte_carlo():
