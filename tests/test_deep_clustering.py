@@ -79,12 +79,15 @@ def test_dpmm_vae_finds_the_three_classes(kl, data):
         assert np.abs(imgs[:, 0] - mean_of_cluster).mean() < 0.15
 
 
-def test_dpmm_vae_with_full_covariances_fits_and_finds_the_classes(data):
+@pytest.mark.parametrize("covariance_type", ["full", "diag"])
+def test_dpmm_vae_covariances_full_by_default_diag_on_request(covariance_type, data):
     images, labels = data
-    model = DPMMVAE(dpmm_kwargs={"covariance_type": "full"}, random_state=0, epochs=8, warmup_epochs=3, **SMALL).fit(images)
+    dpmm_kwargs = None if covariance_type == "full" else {"covariance_type": "diag"}
+    model = DPMMVAE(dpmm_kwargs=dpmm_kwargs, random_state=0, epochs=8, warmup_epochs=3, **SMALL).fit(images)
     assert all(np.isfinite(h["loss"]) for h in model.history_)
+    assert model.prior_.dpmm.covariance_type == covariance_type
     _, means, covs = model.cluster_distributions()
-    assert covs.shape == (means.shape[0], 4, 4)
+    assert covs.shape == ((means.shape[0], 4, 4) if covariance_type == "full" else means.shape)
     assert clustering_scores(labels, model.predict(images))["hungarian_accuracy"] >= 0.9
     mu = th.as_tensor(model.transform(images[:8]), dtype=th.float32)
     kl = model._kl(mu, th.zeros_like(mu), mu)

@@ -8,9 +8,11 @@ from sb3_melts.deep_clustering import DPMMVAE, GMVAE, GaussVAE
 # The checks fit on small tabular data (20-50 rows of 1-10 features, any real values), here with a few-unit VAE
 # trained for 3 epochs. On such data the posteriors stay close to N(0, I) (their means carry the structure, their
 # samples mostly noise), so the DPMM-VAE clusters the means, with a minimum cluster size that fits 50 points.
+# The check's ARI > 0.4 on these 3 blobs after 3 epochs holds by seed for either covariance type (ARI 0.0-0.54
+# diagonal, 0.0-0.57 full over random_state 0-3): the instance keeps the diagonal DPMM the check was set up with.
 SMALL = {"latent_dim": 2, "channels": (4, 8), "hidden_dim": 16, "epochs": 3, "warmup_epochs": 1, "batch_size": 16,
          "device": "cpu"}  # fmt: skip
-DPMM_SMALL = {"birth_min_size": 4.0, "prior_mean": "data", "ecov_mat": "covdata", "sF": 0.3}
+DPMM_SMALL = {"covariance_type": "diag", "birth_min_size": 4.0, "prior_mean": "data", "ecov_mat": "covdata", "sF": 0.3}
 ESTIMATORS = [
     DPMMVAE(prior_fit_data="means", dpmm_kwargs=DPMM_SMALL, **SMALL),
     GaussVAE(**SMALL),  # the clustering check sets n_clusters=3

@@ -359,6 +359,28 @@ def test_device_auto() -> None:
     model.learn(80)
 
 
+def test_full_covariance_dpmm_prior_in_the_loop(tmp_path) -> None:
+    """dpmm_kwargs covariance_type="full" reaches the fits of the training loop, its KL and clusters survive a save /
+    load round trip, and the torch responsibilities agree with the estimator's."""
+    prior_kwargs = dict(fit_start=100, fit_interval=40, fit_n_latents=200, dpmm_kwargs=dict(covariance_type="full"))
+    model = tiny(prior="dpmm", prior_kwargs=prior_kwargs).learn(240)
+    assert model.prior.fitted and model.prior.n_fits >= 2
+    dpmm = model.prior.dpmm
+    assert dpmm.covariance_type == "full"
+    assert dpmm.covariances_.shape == (dpmm.n_components_, 3, 3)
+    env = ContextObservation(gym.make("MeltsPoint-v0"), 4)
+    env.reset(seed=0)
+    batch = np.stack([env.step(env.action_space.sample())[0] for _ in range(20)])
+    mu = th.as_tensor(model.infer_task(batch).mean)
+    np.testing.assert_array_equal(model.infer_task(batch).cluster, dpmm.predict(mu.numpy().astype(np.float64)))
+    kl = model.prior.kl(mu, th.zeros_like(mu))
+    assert kl.shape == (20,) and th.isfinite(kl).all()
+    model.save(tmp_path / "full")
+    loaded = SACMelts.load(tmp_path / "full", device="cpu")
+    assert loaded.prior.dpmm.covariance_type == "full"
+    th.testing.assert_close(loaded.prior.kl(mu, th.zeros_like(mu)), kl)
+
+
 def test_dpmm_prior_fits_saves_and_loads(tmp_path) -> None:
     pytest.importorskip("sb3_melts.dpmm")
     prior_kwargs = dict(fit_start=100, fit_interval=40, fit_n_latents=200)

@@ -12,10 +12,12 @@ from sb3_melts.deep_clustering.base import VAEClusterer
 from sb3_melts.dpmm import DPMM
 from sb3_melts.task_inference.priors import DPMMPrior
 
-#: DPMM settings that differ from :class:`sb3_melts.dpmm.DPMM`'s defaults for the image latents: none. The DPMM's
-#: data-dependent prior (centred on the latents, E[sigma^2] = the latents' variance) replaces the absolute sF = 0.3
-#: that the image latents needed before (docs/deep_clustering.md has the measurements)
-DEFAULT_DPMM_KWARGS: dict[str, Any] = {}
+#: DPMM settings that differ from :class:`sb3_melts.dpmm.DPMM`'s defaults for the image latents: full covariances
+#: (the paper's DPMM is diagonal). Over 10 digits seeds, paired against diagonal clusters: Hungarian +4.8 +- 4.2
+#: points, NMI higher on every seed, the dynamic-classes K within +-2 of the classes seen (docs/deep_clustering.md,
+#: "Full covariances"). The DPMM's data-dependent prior (centred on the latents, E[sigma^2] = the latents' variance)
+#: replaces the absolute sF = 0.3 that the image latents needed before
+DEFAULT_DPMM_KWARGS: dict[str, Any] = {"covariance_type": "full"}
 
 #: what the DPMM is refitted on at the end of an epoch
 PRIOR_FIT_DATA = ("samples", "means", "posteriors")
@@ -32,7 +34,7 @@ class DPMMVAE(VAEClusterer):
 
     :param kl_assignment: ``"soft"`` or ``"hard"``
     :param dpmm_kwargs: keyword arguments of :class:`sb3_melts.dpmm.DPMM` (e.g. ``gamma0``, ``sF``), on top of
-        :data:`DEFAULT_DPMM_KWARGS`
+        :data:`DEFAULT_DPMM_KWARGS` (full covariances; ``{"covariance_type": "diag"}`` gives the paper's diagonal DPMM)
     :param prior_fit_data: what the DPMM is refitted on: ``"samples"`` (the sampled z, Algorithm 1), ``"means"`` (the
         posterior means) or ``"posteriors"`` (the posteriors N(mu, sigma^2) themselves: their expected sufficient
         statistics)
