@@ -24,4 +24,4 @@ hyperparams:
     encoder_hidden_dim: 64
     reconstruction: episode
     reconstruction_rows: 17
-    next_context: same
+    next_context: same  # the constructor default and CPU_SIZED's since 2026-12-19; kept explicit here

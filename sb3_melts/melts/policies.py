@@ -84,7 +84,7 @@ class MeltsPolicyMixin:
     :param task_inference_model_kwargs: keyword arguments of :class:`TaskInferenceModel` (``hidden_dim``, decoder
         architectures, ``weight_init``, ``context_encoder_class``)
     :param sac_context: z given to the actor when acting stochastically and in the updates: ``"sample"`` or ``"mean"``
-    :param next_context: z for s' in the Bellman target: ``"shifted"``, ``"exact"`` or ``"same"``
+    :param next_context: z for s' in the Bellman target: ``"same"`` (z' = z), ``"shifted"`` or ``"exact"``
     :param weight_init: ``"pytorch"`` (the backbone's default) or ``"reference"`` (the reference code's rlkit
         initialisation of the actor and the critics)
     :param kwargs: the backbone policy's other keyword arguments (``net_arch``, ...)
@@ -102,7 +102,7 @@ class MeltsPolicyMixin:
         latent_dim: int = 8,
         task_inference_model_kwargs: dict[str, Any] | None = None,
         sac_context: SacContext = "sample",
-        next_context: NextContext = "shifted",
+        next_context: NextContext = "same",
         weight_init: WeightInit = "pytorch",
         **kwargs: Any,
     ) -> None:

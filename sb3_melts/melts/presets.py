@@ -84,7 +84,7 @@ CPU_SIZED: dict[str, Any] = merge(
         train_freq=(1000, "step"),
         gradient_steps=256,
         task_inference_kwargs=dict(
-            encoder_hidden_dim=128, batch_size=256, ratio=1 / 8, reconstruction="window", next_context="shifted"
+            encoder_hidden_dim=128, batch_size=256, ratio=1 / 8, reconstruction="window", next_context="same"
         ),
         prior_kwargs=dict(fit_start=20_000, fit_interval=10_000),
         policy_kwargs=dict(net_arch=[256, 256]),

@@ -58,7 +58,9 @@ class TaskInferenceSettings:
         ``"paper"`` (eq. 31) or ``"uniform"``
     :param sac_context: ``"sample"`` (the reference) or ``"mean"``: z given to the backbone's updates and to the
         stochastic actor (deterministic actions always use the mean)
-    :param next_context: z of s' in the Bellman target: ``"shifted"``, ``"exact"`` or ``"same"`` (the reference)
+    :param next_context: z of s' in the Bellman target: ``"same"`` (z' = z, the reference and the default: with the z'
+        of a window that has seen the transition just taken, the critic's TD error carries the change of belief and did
+        not fit on MeltsCheetahVel-v0, docs/learning.md), ``"shifted"`` or ``"exact"``
     :param weight_init: ``"pytorch"`` (PyTorch's defaults) or ``"reference"`` (the reference code's rlkit
         initialisation of the decoders: fan-in uniform hidden layers with biases 0.1, last layers uniform in +-3e-3; the
         GRU and the posterior heads keep PyTorch's defaults there too). A deviation option, off by default
@@ -82,7 +84,7 @@ class TaskInferenceSettings:
     kl_weight: float = 5e-4
     recency: Recency = "linear"
     sac_context: SacContext = "sample"
-    next_context: NextContext = "shifted"
+    next_context: NextContext = "same"
     weight_init: WeightInit = "pytorch"
     context_encoder_class: type | None = None
 
