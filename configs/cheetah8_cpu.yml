@@ -2,6 +2,8 @@
 # docs/learning.md. The CPU_SIZED preset with SB3's learned entropy coefficient, one SAC step per 2 env steps,
 # a GRU of 64 and episode reconstruction (z decodes 17 random transitions of its window's episode, which makes
 # the latent a task code rather than a state code: 4x tighter clusters per task), each chosen by measurement there.
+# z' = z in the Bellman target (next_context "same", the preset's since 2026-12-19; the 200k result of docs/learning.md,
+# 1 of 8 base tasks above -150, was measured with the shifted z', and at 100k both give -208 +- 1).
 # 200,000 env steps, zero-shot evaluation on the 40 test tasks every
 # 20,000. Baselines on the same SAC settings and budget: --algo melts_gauss | sac | sac_oracle.
 description: "MELTS on MeltsCheetah8-v0, CPU learning setting (docs/learning.md)"

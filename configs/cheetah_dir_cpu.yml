@@ -2,7 +2,8 @@
 # docs/learning.md. The CPU_SIZED preset with SB3's learned entropy coefficient, one SAC step per 2 env steps,
 # a GRU of 64 and episode reconstruction (z decodes 17 random transitions of its window's episode, which makes
 # the latent a task code rather than a state code: 4x tighter clusters per task), each chosen by measurement there.
-# 150,000 env steps, zero-shot evaluation on the 30 test tasks every
+# z' = z in the Bellman target (next_context "same", the preset's since 2026-12-19): 604 +- 105 over 3 seeds at 100k,
+# against 528 +- 129 with the shifted z'. 150,000 env steps, zero-shot evaluation on the 30 test tasks every
 # 10,000. Baselines on the same SAC settings and budget: --algo melts_gauss | sac | sac_oracle.
 description: "MELTS on MeltsCheetahDir-v0, CPU learning setting (docs/learning.md)"
 algo: melts_dpmm
