@@ -3,13 +3,14 @@
 # a GRU of 64 and episode reconstruction (z decodes 17 random transitions of its window's episode, which makes
 # the latent a task code rather than a state code: 4x tighter clusters per task), each chosen by measurement there.
 # z' = z in the Bellman target (next_context "same", the preset's since 2026-12-19): 604 +- 105 over 3 seeds at 100k,
-# against 528 +- 129 with the shifted z'. 150,000 env steps, zero-shot evaluation on the 30 test tasks every
-# 10,000. Baselines on the same SAC settings and budget: --algo melts_gauss | sac | sac_oracle.
+# against 528 +- 129 with the shifted z'. 100,000 env steps (the budget of every measurement there; 150k
+# was the budget until 2026-12-19 and was never measured over 3 seeds), zero-shot evaluation on the 30 test
+# tasks every 10,000. Baselines on the same SAC settings and budget: --algo melts_gauss | sac | sac_oracle.
 description: "MELTS on MeltsCheetahDir-v0, CPU learning setting (docs/learning.md)"
 algo: melts_dpmm
 env: MeltsCheetahDir-v0
 preset: cpu_sized
-n_timesteps: 150000
+n_timesteps: 100000
 eval_freq: 10000
 eval_episodes: 1
 num_threads: 1

@@ -206,3 +206,20 @@ def test_full_expected_loglik_matches_monte_carlo():
     diff = x[None, :, :] - mus[:, None, :]
     logp = 0.5 * (np.linalg.slogdet(lams)[1][:, None] - D * np.log(2 * np.pi) - np.einsum("snd,sde,sne->sn", diff, lams, diff))
     np.testing.assert_allclose(got, logp.mean(0), atol=0.03)
+
+
+def test_full_prior_factors_its_covariances_once_per_fit():
+    X, _ = rotated_clusters(0, n=150)
+    prior = DPMMPrior(3, dpmm_kwargs={"covariance_type": "full"}, seed=0).fit(X)
+    z = th.as_tensor(X[:40], dtype=th.float32)
+    logvar = th.full_like(z, -1.0)
+    first = prior._fitted_tensors(z.device)["chol_inv"]
+    prior.kl(z, logvar, z)
+    assert prior._fitted_tensors(z.device)["chol_inv"] is first  # reused by every KL call until the next fit
+    # a refit on other data replaces the factors: the KL follows the new components
+    prior.fit(X[:, ::-1].copy() * 2.0)
+    assert prior._fitted_tensors(z.device)["chol_inv"] is not first
+    covs = th.as_tensor(prior.dpmm.covariances_)
+    kl_all = kl_diag_full_gaussians(z, logvar, th.as_tensor(prior.dpmm.means_), covs)
+    resp = th.as_tensor(prior.responsibilities(X[:40]), dtype=th.float32)
+    th.testing.assert_close(prior.kl(z, logvar, z), (resp * kl_all).sum(1), rtol=1e-4, atol=1e-4)

@@ -70,7 +70,9 @@ def kl_diag_full_gaussians(mu: th.Tensor, logvar: th.Tensor, means: th.Tensor, c
     """
     KL(N(mu_b, diag exp(logvar_b)) || N(means_k, covariances_k)) for every pair (b, k), by Cholesky factors.
 
-    The factors are taken in float64 (once per call, K small D x D matrices) and the result is in ``mu``'s dtype.
+    The factors are taken in float64 (K small D x D matrices) and the result is in ``mu``'s dtype; a caller that
+    evaluates the same components many times takes the factors once with :func:`full_covariance_factors` and calls
+    :func:`kl_diag_full_from_factors`.
 
     :param mu: (B, D) posterior means
     :param logvar: (B, D) posterior log-variances
@@ -84,15 +86,34 @@ def kl_diag_full_gaussians(mu: th.Tensor, logvar: th.Tensor, means: th.Tensor, c
             f"means and covariances must have shapes (K, {d}) and (K, {d}, {d}), "
             f"got {tuple(means.shape)} and {tuple(covariances.shape)}"
         )
+    return kl_diag_full_from_factors(mu, logvar, means, *full_covariance_factors(covariances))
+
+
+def full_covariance_factors(covariances: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+    """
+    :param covariances: (K, D, D) positive definite covariances
+    :return: float64 (K, D, D) inverse Cholesky factors L_k^-1 (Sigma_k^-1 = L_k^-T L_k^-1) and (K,) log|Sigma_k|
+    """
     chol = th.linalg.cholesky(covariances.to(th.float64))
-    eye = th.eye(d, dtype=th.float64, device=chol.device).expand_as(chol)
-    chol_inv = th.linalg.solve_triangular(chol, eye, upper=False)  # Sigma^-1 = chol_inv^T chol_inv
-    log_det_p = 2.0 * th.log(th.diagonal(chol, dim1=-2, dim2=-1)).sum(dim=1).to(mu.dtype)
+    eye = th.eye(chol.shape[-1], dtype=th.float64, device=chol.device).expand_as(chol)
+    chol_inv = th.linalg.solve_triangular(chol, eye, upper=False)
+    return chol_inv, 2.0 * th.log(th.diagonal(chol, dim1=-2, dim2=-1)).sum(dim=1)
+
+
+def kl_diag_full_from_factors(
+    mu: th.Tensor, logvar: th.Tensor, means: th.Tensor, chol_inv: th.Tensor, log_det: th.Tensor
+) -> th.Tensor:
+    """
+    :func:`kl_diag_full_gaussians` from the factors of :func:`full_covariance_factors`.
+
+    :return: (B, K) KL divergences in ``mu``'s dtype
+    """
     chol_inv = chol_inv.to(mu.dtype)
     trace_term = logvar.exp() @ chol_inv.pow(2).sum(dim=1).T  # sum_d s2_bd (Sigma_k^-1)_dd
     # the whitened differences, not the expanded square: no cancellation in float32 near a component's mean
     white = th.einsum("kij,bkj->bki", chol_inv, mu[:, None, :] - means.to(mu.dtype)[None, :, :])
-    kl = 0.5 * (log_det_p[None, :] - logvar.sum(dim=1, keepdim=True) + trace_term + white.pow(2).sum(dim=2) - d)
+    log_det_p = log_det.to(mu.dtype)[None, :]
+    kl = 0.5 * (log_det_p - logvar.sum(dim=1, keepdim=True) + trace_term + white.pow(2).sum(dim=2) - mu.shape[1])
     return kl.clamp_min(0.0)
 
 
@@ -261,8 +282,8 @@ class DPMMPrior(GaussianPrior):
             return kl_standard_normal(mu, logvar)
         params = self._fitted_tensors(mu.device)
         resp = self._torch_responsibilities(mu if z is None else z, params).to(mu.dtype)
-        if params["variances"].dim() == 3:
-            kl_all = kl_diag_full_gaussians(mu, logvar, params["means"], params["variances"])
+        if "chol_inv" in params:
+            kl_all = kl_diag_full_from_factors(mu, logvar, params["means"], params["chol_inv"], params["log_det"])
         else:
             kl_all = kl_diag_gaussians(mu, logvar, params["means"].to(mu.dtype), params["variances"].to(mu.dtype))
         if self.kl_assignment == "hard":
@@ -275,6 +296,8 @@ class DPMMPrior(GaussianPrior):
         if cached is None or cached.device != device:
             arrays = {**self.dpmm.local_step_params(), "means": self.dpmm.means_, "variances": self.dpmm.covariances_}
             self._tensors = {key: th.as_tensor(value, dtype=th.float64, device=device) for key, value in arrays.items()}
+            if self._tensors["variances"].dim() == 3:  # full covariances: factor them once per fit, not per KL call
+                self._tensors["chol_inv"], self._tensors["log_det"] = full_covariance_factors(self._tensors["variances"])
         return self._tensors
 
     @staticmethod
