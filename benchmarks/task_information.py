@@ -24,7 +24,7 @@ import gymnasium as gym
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-import melts_envs  # noqa: E402,F401  (registers the suites)
+import melts_envs  # noqa: F401  (registers the suites)
 
 RESULTS = Path(__file__).resolve().parent / "results"
 DEFAULT_ENVS = ("MeltsCheetah8-v0", "MeltsCheetahDir-v0", "MeltsCheetahVel-v0")
