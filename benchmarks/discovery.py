@@ -10,7 +10,9 @@ For each ``train.py`` run folder given (or found below a folder) whose algorithm
 - test-task windows: the same on every test task (the zero-shot evaluation's latents, ``dpmm_ari`` in eval.csv).
 
 Reported per run: the DPMM's K, the clusters holding at least 1 % of its weight, and per protocol the clusters the
-points use, ARI and NMI. Writes ``benchmarks/results/discovery.md``.
+points use, ARI, NMI and a linear probe: the 5-fold cross-validated accuracy of a logistic regression of the base
+task from the latent means (chance = 1 / base tasks). A low ARI with a high probe accuracy is the DPMM's failure; a
+probe near chance means the latents themselves do not carry the base task. Writes ``benchmarks/results/discovery.md``.
 
 ``--behaviour`` adds, per run, what the clusters hold: how the latents of the last refit (the learner's pool, saved in
 the zip) spread over the clusters, and where the windows of one episode on each of the first ``--behaviour-tasks``
@@ -35,6 +37,8 @@ import sys
 import gymnasium as gym
 import numpy as np
 import torch as th
+from sklearn.linear_model import LogisticRegression
+from sklearn.model_selection import cross_val_score
 
 import melts_envs  # noqa: F401  (registers the suites)
 from sb3_melts.cli.experiment import ALGO_SPECS
@@ -53,6 +57,18 @@ def load_run(run_dir: str) -> tuple[str, object]:
     return env_id, cls.load(os.path.join(run_dir, f"{env_id}.zip"), device="cpu")
 
 
+def probe_accuracy(latents: np.ndarray, base_task_ids: np.ndarray, seed: int = 0) -> float:
+    """:return: 5-fold cross-validated accuracy of a logistic regression of the base task from the latents"""
+    if len(np.unique(base_task_ids)) < 2:
+        return float("nan")
+    counts = np.unique(base_task_ids, return_counts=True)[1]
+    folds = int(min(5, counts.min()))  # stratified folds need every base task in each
+    if folds < 2:
+        return float("nan")
+    probe = LogisticRegression(max_iter=2000, random_state=seed)
+    return float(cross_val_score(probe, latents, base_task_ids, cv=folds).mean())
+
+
 def score_run(run_dir: str, n_points: int = 800, seed: int = 0) -> dict:
     """The DPMM's K and both protocols' scores for one run folder (see the module docstring)."""
     env_id, model = load_run(run_dir)
@@ -68,6 +84,8 @@ def score_run(run_dir: str, n_points: int = 800, seed: int = 0) -> dict:
             "K_used": len(np.unique(result.latent_clusters)),
             "ari": ari,
             "nmi": nmi,
+            "probe": probe_accuracy(result.latents, result.latent_base_task_ids, seed),
+            "chance": 1.0 / len(np.unique(result.latent_base_task_ids)),
             "return": result.mean,
         }
     return out
@@ -172,8 +190,9 @@ def main() -> None:
         f"- date: {datetime.datetime.now().strftime('%Y-%m-%d %H:%M')}; torch {th.__version__}, CPU",
         f"- {args.points} windows per protocol, spread evenly over one deterministic episode per task of the split",
         "",
-        "| run | K | K (weight >= 1 %) | train windows: K used, ARI, NMI | test windows: K used, ARI, NMI | test return |",
-        "|---|---:|---:|---|---|---:|",
+        "| run | K | K (weight >= 1 %) | train windows: K used, ARI, NMI, probe | test windows: K used, ARI, NMI, probe "
+        "| probe chance | test return |",
+        "|---|---:|---:|---|---|---:|---:|",
     ]
     base = os.path.commonpath(runs) if len(runs) > 1 else os.path.dirname(runs[0])
     for run_dir in runs:
@@ -181,8 +200,9 @@ def main() -> None:
         tr, te = s["train"], s["test"]
         lines.append(
             f"| {os.path.relpath(run_dir, base)} "
-            f"| {s['K']} | {s['K_1pct']} | {tr['K_used']}, {tr['ari']:.2f}, {tr['nmi']:.2f} "
-            f"| {te['K_used']}, {te['ari']:.2f}, {te['nmi']:.2f} | {te['return']:.1f} |"
+            f"| {s['K']} | {s['K_1pct']} | {tr['K_used']}, {tr['ari']:.2f}, {tr['nmi']:.2f}, {tr['probe']:.2f} "
+            f"| {te['K_used']}, {te['ari']:.2f}, {te['nmi']:.2f}, {te['probe']:.2f} | {te['chance']:.2f} "
+            f"| {te['return']:.1f} |"
         )
         print(lines[-1], flush=True)
     if args.behaviour:
