@@ -23,13 +23,21 @@ import datetime  # noqa: E402
 import platform  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
+import timeit  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
+import torch as th  # noqa: E402
 from sklearn.metrics import adjusted_rand_score  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from sb3_melts.dpmm import DPMM  # noqa: E402
+from sb3_melts.task_inference.priors import (  # noqa: E402
+    full_covariance_factors,
+    kl_diag_full_from_factors,
+    kl_diag_full_gaussians,
+    kl_diag_gaussians,
+)
 
 RESULTS = Path(__file__).resolve().parent / "results"
 COVARIANCE_TYPES = ("diag", "full")
@@ -60,6 +68,27 @@ def measure(covariance_type: str, d: int, n: int, k: int, seeds: list[int]) -> d
         model.fit(X_new)
         warm.append(time.process_time() - start)
     return {"cold": float(np.median(cold)), "warm": float(np.median(warm)), "K": ks, "ari_min": float(min(aris))}
+
+
+def kl_microseconds(d: int, k: int, batch: int = 256, calls: int = 1000) -> dict[str, float]:
+    """
+    :return: microseconds of one prior-KL call (the task-inference step's) on a ``batch`` of posteriors against ``k``
+        components: diagonal, full factored on every call, full from the factors cached once per fit
+    """
+    th.set_num_threads(1)
+    gen = th.Generator().manual_seed(0)
+    mu, logvar = th.randn(batch, d, generator=gen), 0.1 * th.randn(batch, d, generator=gen)
+    means = th.randn(k, d, generator=gen, dtype=th.float64)
+    root = th.randn(k, d, d, generator=gen, dtype=th.float64)
+    covariances = root @ root.transpose(1, 2) + th.eye(d, dtype=th.float64)
+    variances = th.diagonal(covariances, dim1=-2, dim2=-1).float()
+    factors = full_covariance_factors(covariances)
+    calls_of = {
+        "diag": lambda: kl_diag_gaussians(mu, logvar, means.float(), variances),
+        "full, factored per call": lambda: kl_diag_full_gaussians(mu, logvar, means, covariances),
+        "full, cached factors": lambda: kl_diag_full_from_factors(mu, logvar, means, *factors),
+    }
+    return {name: min(timeit.repeat(fn, number=calls, repeat=5)) / calls * 1e6 for name, fn in calls_of.items()}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -97,6 +126,12 @@ def main(argv: list[str] | None = None) -> int:
                 ratio = f"{r['cold'] / res['diag']['cold']:.2f}x, {r['warm'] / res['diag']['warm']:.2f}x"
             lines.append(f"| {d} | {ct} | {r['cold']:.3f} | {r['warm']:.3f} | {r['K']} | {r['ari_min']:.3f} | {ratio} |")
             print(lines[-1], flush=True)
+    lines += ["", f"Prior KL per call (B = 256 posteriors, K = {args.k}, one torch thread; best of 5 x 1,000 calls):", ""]
+    lines += ["| D | diag us | full, factored per call us | full, cached factors us |", "|---|---|---|---|"]
+    for d in args.dims:
+        kl = kl_microseconds(d, args.k)
+        lines.append(f"| {d} | " + " | ".join(f"{v:.1f}" for v in kl.values()) + " |")
+        print(lines[-1], flush=True)
     path = Path(args.out) if args.out else RESULTS / "dpmm_covariance.md"
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(lines) + "\n")
