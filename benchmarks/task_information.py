@@ -9,6 +9,8 @@ episode's mean and std of the reward tells the base tasks apart (chance = 1 / nu
 
     python benchmarks/task_information.py                                    # writes benchmarks/results/task_information.md
     python benchmarks/task_information.py --envs MeltsCheetah8-v0 --episodes 4 --out /tmp/info.md
+    python benchmarks/task_information.py --envs MeltsCheetah8-v0 --env-kwargs reward_mode:paper \
+        --out benchmarks/results/task_information_paper.md                  # the paper's unnormalised rewards
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import melts_envs  # noqa: F401  (registers the suites)
+from sb3_melts.common.config import parse_key_values
 
 RESULTS = Path(__file__).resolve().parent / "results"
 DEFAULT_ENVS = ("MeltsCheetah8-v0", "MeltsCheetahDir-v0", "MeltsCheetahVel-v0")
@@ -55,9 +58,9 @@ def nearest_centroid_accuracy(features: np.ndarray, labels: np.ndarray) -> float
     return float(np.mean(hits))
 
 
-def measure(env_id: str, episodes: int, seed: int) -> list[str]:
-    """:return: the report's table rows for one suite"""
-    env = gym.make(env_id)
+def measure(env_id: str, episodes: int, seed: int, env_kwargs: dict | None = None) -> list[str]:
+    """:return: the report's table rows for one suite, built with ``env_kwargs`` (e.g. ``reward_mode="paper"``)"""
+    env = gym.make(env_id, **(env_kwargs or {}))
     rng = np.random.default_rng(seed)
     by_base = defaultdict(list)
     for task in env.unwrapped.tasks("train"):
@@ -86,16 +89,21 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--envs", nargs="+", default=list(DEFAULT_ENVS), help="suite ids (default: the Cheetah ones)")
     parser.add_argument("--episodes", type=int, default=5, help="train tasks (one episode each) per base task")
     parser.add_argument("--seed", type=int, default=0, help="seed of the task choice, the resets and the actions")
+    parser.add_argument(
+        "--env-kwargs", nargs="*", default=[], metavar="KEY:VALUE", help="suite kwargs, e.g. reward_mode:paper"
+    )
     parser.add_argument("--out", default=None, help="report path (default benchmarks/results/task_information.md)")
     args = parser.parse_args(argv)
     if args.episodes < 2:
         parser.error("--episodes must be >= 2 (the accuracy leaves one episode out)")
+    env_kwargs = parse_key_values(args.env_kwargs, "--env-kwargs")
     lines = [
         "# What the reward tells about the task at rest and under random actions (`benchmarks/task_information.py`)",
         "",
         f"* Command: `python benchmarks/task_information.py {' '.join(sys.argv[1:] if argv is None else argv)}`",
         f"* Date: {datetime.datetime.now().isoformat(timespec='seconds')}; {platform.platform()}",
-        f"* {args.episodes} train tasks per base task, one episode each, seed {args.seed}. Reward per step: mean over the "
+        f"* {args.episodes} train tasks per base task, one episode each, seed {args.seed}, suite kwargs "
+        f"{env_kwargs or 'default'}. Reward per step: mean over the "
         "episodes, within-episode std, range. Accuracy: leave-one-out nearest-centroid classification of the base task "
         "from an episode's (mean, std) of the reward, over all base tasks of the suite (chance = 1 / their number).",
         "",
@@ -103,7 +111,7 @@ def main(argv: list[str] | None = None) -> int:
         "|---|---|---|---|---|---|---|",
     ]
     for env_id in args.envs:
-        lines += measure(env_id, args.episodes, args.seed)
+        lines += measure(env_id, args.episodes, args.seed, env_kwargs)
         print(lines[-1], flush=True)
     path = Path(args.out) if args.out else RESULTS / "task_information.md"
     path.parent.mkdir(parents=True, exist_ok=True)

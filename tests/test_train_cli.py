@@ -59,6 +59,32 @@ def test_cli_overrides_config_and_config_fills_the_rest(tmp_path):
     assert [e.seed for e in experiments] == [0, 1, 2]
 
 
+def test_cli_groups_merge_key_by_key_into_the_configs(tmp_path):
+    """-params task_inference_kwargs:dict(...) changes only the keys it names: the config's other keys of the group
+    stay, as the config's stay over the preset's."""
+    conf = tmp_path / "exp.yml"
+    groups = {
+        "task_inference_kwargs": {"encoder_hidden_dim": 64, "reconstruction": "episode"},
+        "prior_kwargs": {"fit_recent": 5000},
+    }
+    conf.write_text(yaml.safe_dump({"algo": "melts_dpmm", "preset": "cpu_sized", "hyperparams": groups}))
+    argv = [
+        "--conf",
+        str(conf),
+        "-params",
+        "task_inference_kwargs:dict(encoder_hidden_dim=32)",
+        "policy_kwargs:dict(weight_init='reference')",
+    ]
+    (exp,), _ = build_experiments(argv)
+    tik = exp.hyperparams["task_inference_kwargs"]
+    assert (tik["encoder_hidden_dim"], tik["reconstruction"], tik["batch_size"]) == (32, "episode", 256)
+    assert exp.hyperparams["prior_kwargs"]["fit_recent"] == 5000
+    assert exp.hyperparams["policy_kwargs"] == {"net_arch": [256, 256], "weight_init": "reference"}
+    # a non-group kwarg is still replaced whole
+    (exp,), _ = build_experiments(["--conf", str(conf), "-params", "train_freq:(4, 'step')"])
+    assert exp.hyperparams["train_freq"] == (4, "step")
+
+
 def test_baselines_set_aside_melts_only_kwargs():
     (exp,), _ = build_experiments(["--algo", "sac", "--preset", "cpu_sized", "-n", "100"])
     assert "context_size" in exp.ignored and "context_size" not in exp.hyperparams

@@ -60,9 +60,14 @@ def check_device(device: str) -> str:
     return device
 
 
+def _parse_groups(hyperparams: dict[str, Any]) -> dict[str, Any]:
+    """``hyperparams`` with the grouped kwargs a config may give as text (``"dict(ratio=2)"``) parsed."""
+    return {k: parse_value(v) if k.endswith("_kwargs") and isinstance(v, str) else v for k, v in hyperparams.items()}
+
+
 def _preset(name: str, hyperparams: dict[str, Any]) -> dict[str, Any]:
     """The preset with ``hyperparams`` on top; the grouped dict kwargs (task_inference_kwargs, ...) key by key."""
-    hyperparams = {k: parse_value(v) if k.endswith("_kwargs") and isinstance(v, str) else v for k, v in hyperparams.items()}
+    hyperparams = _parse_groups(hyperparams)
     if name == "none":
         return copy.deepcopy(hyperparams)
     from sb3_melts.melts import presets
@@ -268,8 +273,11 @@ def build_experiments(argv: list[str] | None = None) -> tuple[list[Experiment], 
         raise ConfigError(suggest(preset, PRESETS, "preset"))
     device = check_device(pick("device", "auto"))
     n_timesteps = pick("n_timesteps", None)
-    hyper = dict(conf.get("hyperparams") or {})
-    hyper.update(parse_key_values(args.hyperparams, "-params"))
+    # -params on top of the config's hyperparams as the config goes on top of the preset: a group such as
+    # task_inference_kwargs key by key, so that one CLI key does not drop the config's others
+    from sb3_melts.melts import presets
+
+    hyper = presets.merge(_parse_groups(dict(conf.get("hyperparams") or {})), parse_key_values(args.hyperparams, "-params"))
     if n_timesteps is None:
         n_timesteps = hyper.get("n_timesteps", 10_000)
     hyper.pop("n_timesteps", None)
