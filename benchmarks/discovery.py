@@ -37,6 +37,7 @@ import sys
 import gymnasium as gym
 import numpy as np
 import torch as th
+import yaml
 from sklearn.linear_model import LogisticRegression
 from sklearn.model_selection import cross_val_score
 
@@ -57,6 +58,23 @@ def load_run(run_dir: str) -> tuple[str, object]:
     return env_id, cls.load(os.path.join(run_dir, f"{env_id}.zip"), device="cpu")
 
 
+def make_run_env(run_dir: str, env_id: str, split: str) -> gym.Env:
+    """
+    The suite as the run trained (``split="train"``) or evaluated (``"test"``) on: with the ``env_kwargs`` (and for
+    the test split ``eval_env_kwargs``) of its ``config.yml``, e.g. ``reward_mode="paper"``, whose rewards the
+    latents were learned from. A run folder without a config gets the suite's defaults.
+    """
+    path = os.path.join(run_dir, env_id, "config.yml")
+    conf = {}
+    if os.path.exists(path):
+        with open(path) as file:
+            conf = yaml.safe_load(file) or {}
+    kwargs = dict(conf.get("env_kwargs") or {})
+    if split == "test":
+        kwargs.update(conf.get("eval_env_kwargs") or {})
+    return gym.make(env_id, **{**kwargs, "split": split})
+
+
 def probe_accuracy(latents: np.ndarray, base_task_ids: np.ndarray, seed: int = 0) -> float:
     """:return: 5-fold cross-validated accuracy of a logistic regression of the base task from the latents"""
     if len(np.unique(base_task_ids)) < 2:
@@ -75,7 +93,7 @@ def score_run(run_dir: str, n_points: int = 800, seed: int = 0) -> dict:
     weights = np.asarray(model.prior.weights, dtype=np.float64)
     out = {"run": run_dir, "K": int(model.prior.n_components), "K_1pct": int(np.sum(weights >= 0.01))}
     for split in ("train", "test"):
-        envs = [ContextObservation(gym.make(env_id, split=split), model.context_size) for _ in range(8)]
+        envs = [ContextObservation(make_run_env(run_dir, env_id, split), model.context_size) for _ in range(8)]
         tasks = list(envs[0].unwrapped.tasks(split))
         result = evaluate_tasks(model, envs[0], tasks=tasks, seed=seed, latent_points=n_points, parallel_envs=envs)
         ari, nmi = clustering_scores(result.latent_base_task_ids, result.latent_clusters)
@@ -107,7 +125,7 @@ def behaviour_counts(run_dir: str, n_tasks: int = 10, seed: int = 0) -> dict[str
     k = int(dpmm.n_components_)
     pool = model.task_learner.latent_pool.cpu().numpy().astype(np.float64)
     out = {"pool": np.bincount(dpmm.predict(pool), minlength=k).tolist() if len(pool) else []}
-    env = ContextObservation(gym.make(env_id, split="train"), model.context_size)
+    env = ContextObservation(make_run_env(run_dir, env_id, "train"), model.context_size)
     rng = np.random.default_rng(seed)
     for mode in ("deterministic", "random", "halved"):
         counts = np.zeros(k, dtype=np.int64)

@@ -58,12 +58,12 @@ def nearest_centroid_accuracy(features: np.ndarray, labels: np.ndarray) -> float
     return float(np.mean(hits))
 
 
-def measure(env_id: str, episodes: int, seed: int, env_kwargs: dict | None = None) -> list[str]:
-    """:return: the report's table rows for one suite, built with ``env_kwargs`` (e.g. ``reward_mode="paper"``)"""
+def measure(env_id: str, episodes: int, seed: int, env_kwargs: dict | None = None, split: str = "train") -> list[str]:
+    """:return: the report's table rows for one suite's ``split``, built with ``env_kwargs`` (``reward_mode="paper"``)"""
     env = gym.make(env_id, **(env_kwargs or {}))
     rng = np.random.default_rng(seed)
     by_base = defaultdict(list)
-    for task in env.unwrapped.tasks("train"):
+    for task in env.unwrapped.tasks(split):
         by_base[task.base_task].append(task)
     rows = []
     for behaviour in BEHAVIOURS:
@@ -92,6 +92,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--env-kwargs", nargs="*", default=[], metavar="KEY:VALUE", help="suite kwargs, e.g. reward_mode:paper"
     )
+    parser.add_argument("--split", default="train", choices=("train", "test"), help="the tasks to run (default train)")
     parser.add_argument("--out", default=None, help="report path (default benchmarks/results/task_information.md)")
     args = parser.parse_args(argv)
     if args.episodes < 2:
@@ -102,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
         "",
         f"* Command: `python benchmarks/task_information.py {' '.join(sys.argv[1:] if argv is None else argv)}`",
         f"* Date: {datetime.datetime.now().isoformat(timespec='seconds')}; {platform.platform()}",
-        f"* {args.episodes} train tasks per base task, one episode each, seed {args.seed}, suite kwargs "
+        f"* {args.episodes} {args.split} tasks per base task, one episode each, seed {args.seed}, suite kwargs "
         f"{env_kwargs or 'default'}. Reward per step: mean over the "
         "episodes, within-episode std, range. Accuracy: leave-one-out nearest-centroid classification of the base task "
         "from an episode's (mean, std) of the reward, over all base tasks of the suite (chance = 1 / their number).",
@@ -111,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
         "|---|---|---|---|---|---|---|",
     ]
     for env_id in args.envs:
-        lines += measure(env_id, args.episodes, args.seed, env_kwargs)
+        lines += measure(env_id, args.episodes, args.seed, env_kwargs, args.split)
         print(lines[-1], flush=True)
     path = Path(args.out) if args.out else RESULTS / "task_information.md"
     path.parent.mkdir(parents=True, exist_ok=True)
