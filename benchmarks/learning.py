@@ -17,6 +17,10 @@ Usage::
     python benchmarks/learning.py --envs dir --steps dir=100000     # hours on 2 cores: see BENCHMARKS.md
     python benchmarks/learning.py --envs point --seeds 0 1 2 3 4 --jobs 1
     python benchmarks/learning.py --steps point=40000 goal2=30000
+    python benchmarks/learning.py --envs dir --algos melts_crossq_dpmm melts_crossq_gauss crossq crossq_oracle
+
+``--algos`` takes any ``train.py`` algorithm: the targets and the ordering are checked per backbone (SAC, TQC,
+CrossQ) on that backbone's MELTS-DPMM, MELTS-Gauss, no-context and oracle rows, all on the suite's config.
 
 Runs found finished under ``--log-folder`` at the requested budget are reused (delete a run's folder to rerun it),
 so runs started elsewhere with the same layout (``<folder>/<env>/seed<s>/<algo>/<EnvId>_1``) are summarised too.
@@ -40,6 +44,8 @@ import numpy as np
 import torch as th
 from scipy import stats
 
+from sb3_melts.cli.experiment import ALGOS as TRAIN_ALGOS
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 ENVS = {
     "point": ("MeltsPoint-v0", os.path.join(ROOT, "configs", "point_cpu.yml")),
@@ -49,13 +55,30 @@ ENVS = {
     "c8": ("MeltsCheetah8-v0", os.path.join(ROOT, "configs", "cheetah8_cpu.yml")),
 }
 IDLE_C8 = -200.0  # standing still on a Cheetah-8 base task (per-step error 1 of the normalised targets, 200 steps)
-ALGOS = ("melts_dpmm", "melts_gauss", "sac", "sac_oracle")
-LABELS = {
-    "melts_dpmm": "MELTS-DPMM",
-    "melts_gauss": "MELTS-Gauss",
-    "sac": "SAC (no context)",
-    "sac_oracle": "SAC oracle (true task)",
-}
+ALGOS = ("melts_dpmm", "melts_gauss", "sac", "sac_oracle")  # the default; --algos takes any train.py algorithm
+BACKBONES = {"": "SAC", "tqc_": "TQC", "crossq_": "CrossQ"}  # train.py's infix of each backbone, its name
+
+
+def backbone_algos(infix: str) -> dict[str, str]:
+    """train.py's names of one backbone's four algorithms (``""``: SAC; ``"crossq_"``: melts_crossq_dpmm, ...)."""
+    blind = infix.rstrip("_") or "sac"
+    return {"dpmm": f"melts_{infix}dpmm", "gauss": f"melts_{infix}gauss", "blind": blind, "oracle": f"{blind}_oracle"}
+
+
+def label(algo: str) -> str:
+    """A table label: ``MELTS-DPMM``, ``SAC oracle (true task)``; other backbones' MELTS rows name theirs."""
+    for infix, name in BACKBONES.items():
+        names = backbone_algos(infix)
+        suffix = f" ({name})" if infix else ""
+        if algo == names["dpmm"]:
+            return "MELTS-DPMM" + suffix
+        if algo == names["gauss"]:
+            return "MELTS-Gauss" + suffix
+        if algo == names["blind"]:
+            return f"{name} (no context)"
+        if algo == names["oracle"]:
+            return f"{name} oracle (true task)"
+    return algo
 
 
 def run_one(env_key: str, algo: str, seed: int, steps: int | None, log_folder: str, reuse_only: bool = False) -> dict | None:
@@ -186,7 +209,7 @@ def summarise(results: list[dict], env_key: str, algos: list[str]) -> tuple[list
         nmi = "-" if all(math.isnan(a) for a in nmis) else f"{np.nanmean(nmis):.2f}"
         per_seed = ", ".join(f"{run['seed']}: {value:.1f}" for run, value in zip(runs, finals, strict=True))
         lines.append(
-            f"| {LABELS[algo]} | **{mean:.2f}** ± {half:.2f} | {per_seed} | "
+            f"| {label(algo)} | **{mean:.2f}** ± {half:.2f} | {per_seed} | "
             + " | ".join(f"{v:.1f}" for v in per_base)
             + f" | {k_text} | {ari} | {nmi} | {np.mean([r['wall_s'] for r in runs]):.0f} s"
             + f" | {np.nanmean([r['cpu_s'] for r in runs]):.0f} s |"
@@ -228,70 +251,87 @@ def targets(results: list[dict], env_key: str, means: dict[str, tuple[float, flo
 
     lines = []
     have = set(means)
-    if "melts_dpmm" in have and "melts_gauss" in have:
-        d, g = means["melts_dpmm"][0], means["melts_gauss"][0]
-        lines.append(f"- MELTS-DPMM >= MELTS-Gauss: {d:.1f} vs {g:.1f}: {mark(d >= g)}")
+    if env_key == "vel":
+        speed, bound = velocity_blind_bound()
+        lines.append(f"- best task-blind policy (constant {speed:.2f} m/s, control cost left out): {bound:.1f}")
+    for infix in BACKBONES:
+        algos = backbone_algos(infix)
+        if have & set(algos.values()):
+            lines += _backbone_targets(results, env_key, means, algos, have, mark)
+    return lines
+
+
+def _backbone_targets(results: list[dict], env_key: str, means: dict, a: dict[str, str], have: set, mark) -> list[str]:
+    """:func:`targets` for one backbone's algorithms ``a`` (:func:`backbone_algos`)."""
+    lines = []
+    if a["dpmm"] in have and a["gauss"] in have:
+        d, g = means[a["dpmm"]][0], means[a["gauss"]][0]
+        lines.append(f"- {label(a['dpmm'])} >= {label(a['gauss'])}: {d:.1f} vs {g:.1f}: {mark(d >= g)}")
     if env_key == "dir":
-        for algo in ("melts_dpmm", "melts_gauss"):
+        for algo in (a["dpmm"], a["gauss"]):
             if algo in have:
                 per = per_base_means(results, env_key, algo)
                 ok = all(v >= 200.0 for v in per.values())
                 text = ", ".join(f"{k} {v:+.1f}" for k, v in per.items())
-                lines.append(f"- {LABELS[algo]}: each direction >= +200: {text}: {mark(ok)}")
-        if {"melts_dpmm", "sac_oracle"} <= have:
-            d, o = means["melts_dpmm"][0], means["sac_oracle"][0]
-            lines.append(f"- MELTS-DPMM >= 0.7x SAC oracle: {d:.1f} vs 0.7 x {o:.1f} = {0.7 * o:.1f}: {mark(d >= 0.7 * o)}")
-    if env_key == "vel":
-        speed, bound = velocity_blind_bound()
-        lines.append(f"- best task-blind policy (constant {speed:.2f} m/s, control cost left out): {bound:.1f}")
-        if {"melts_dpmm", "sac_oracle"} <= have:
-            d, o = means["melts_dpmm"][0], means["sac_oracle"][0]
-            need = bound + 0.5 * (o - bound)
-            lines.append(f"- MELTS-DPMM >= bound + half its gap to the oracle: {d:.1f} vs {need:.1f}: {mark(d >= need)}")
+                lines.append(f"- {label(algo)}: each direction >= +200: {text}: {mark(ok)}")
+        if {a["dpmm"], a["oracle"]} <= have:
+            d, o = means[a["dpmm"]][0], means[a["oracle"]][0]
+            need = 0.7 * o
+            ratio = f"{d:.1f} vs 0.7 x {o:.1f} = {need:.1f}"
+            lines.append(f"- {label(a['dpmm'])} >= 0.7x {label(a['oracle'])}: {ratio}: {mark(d >= need)}")
+    if env_key == "vel" and {a["dpmm"], a["oracle"]} <= have:
+        bound = velocity_blind_bound()[1]
+        d, o = means[a["dpmm"]][0], means[a["oracle"]][0]
+        need = bound + 0.5 * (o - bound)
+        lines.append(f"- {label(a['dpmm'])} >= bound + half its gap to the oracle: {d:.1f} vs {need:.1f}: {mark(d >= need)}")
     if env_key == "c8":
-        for algo in ("melts_dpmm", "melts_gauss", "sac_oracle"):
+        for algo in (a["dpmm"], a["gauss"], a["oracle"]):
             if algo in have:
                 per = per_base_means(results, env_key, algo)
                 above = [k for k, v in per.items() if v > -150.0]
                 lines.append(
-                    f"- {LABELS[algo]}: base tasks above -150 (idle {IDLE_C8:.0f}): {len(above)} of {len(per)}"
+                    f"- {label(algo)}: base tasks above -150 (idle {IDLE_C8:.0f}): {len(above)} of {len(per)}"
                     + (f" ({', '.join(above)})" if above else "")
-                    + (f": {mark(len(above) >= 5)} (target 5)" if algo == "melts_dpmm" else "")
+                    + (f": {mark(len(above) >= 5)} (target 5)" if algo == a["dpmm"] else "")
                 )
     return lines
 
 
 def verdict(means: dict[str, tuple[float, float]]) -> str:
-    if not {"melts_dpmm", "melts_gauss", "sac"} <= set(means):
-        return "Ordering not checked (needs melts_dpmm, melts_gauss and sac)."
-    d, g, s = (means[a][0] for a in ("melts_dpmm", "melts_gauss", "sac"))
+    """The expected ordering MELTS-DPMM >= MELTS-Gauss > no context, for each backbone whose three rows were run."""
+    texts = []
+    for infix in BACKBONES:
+        a = backbone_algos(infix)
+        if {a["dpmm"], a["gauss"], a["blind"]} <= set(means):
+            texts.append(_ordering(means, a["dpmm"], a["gauss"], a["blind"]))
+    return " ".join(texts) or "Ordering not checked (needs MELTS-DPMM, MELTS-Gauss and the backbone without context)."
+
+
+def _ordering(means: dict[str, tuple[float, float]], dpmm: str, gauss: str, blind: str) -> str:
+    d, g, s = (means[a][0] for a in (dpmm, gauss, blind))
 
     def separated(a: str, b: str) -> bool:
         (ma, ha), (mb, hb) = means[a], means[b]
         return ma - ha > mb + hb
 
+    overlap = ", intervals overlap"
     parts = [
-        f"MELTS-DPMM {'>=' if d >= g else '<'} MELTS-Gauss ({d:.2f} vs {g:.2f}"
-        + (
-            ", intervals overlap"
-            if not (separated("melts_dpmm", "melts_gauss") or separated("melts_gauss", "melts_dpmm"))
-            else ""
-        )
+        f"{label(dpmm)} {'>=' if d >= g else '<'} {label(gauss)} ({d:.2f} vs {g:.2f}"
+        + ("" if separated(dpmm, gauss) or separated(gauss, dpmm) else overlap)
         + ")",
-        f"MELTS-Gauss {'>' if g > s else '<='} SAC without context ({g:.2f} vs {s:.2f}"
-        + (", intervals overlap" if not (separated("melts_gauss", "sac") or separated("sac", "melts_gauss")) else "")
+        f"{label(gauss)} {'>' if g > s else '<='} {label(blind)} ({g:.2f} vs {s:.2f}"
+        + ("" if separated(gauss, blind) or separated(blind, gauss) else overlap)
         + ")",
     ]
     holds = d >= g > s
-    if holds and separated("melts_gauss", "sac"):
-        head = "The expected ordering MELTS-DPMM >= MELTS-Gauss > SAC **holds**: "
+    order = f"{label(dpmm)} >= {label(gauss)} > {label(blind)}"
+    if holds and separated(gauss, blind):
+        head = f"The expected ordering {order} **holds**: "
     elif holds:
-        head = (
-            "The expected ordering MELTS-DPMM >= MELTS-Gauss > SAC **holds in the means only** "
-            "(the 95 % intervals overlap: not significant with these seeds): "
-        )
+        head = f"The expected ordering {order} **holds in the means only** (the 95 % intervals overlap: not significant "
+        head += "with these seeds): "
     else:
-        head = "The expected ordering MELTS-DPMM >= MELTS-Gauss > SAC **does not come out**: "
+        head = f"The expected ordering {order} **does not come out**: "
     return head + "; ".join(parts) + "."
 
 
@@ -300,12 +340,12 @@ def main() -> None:
         description=__doc__.split("::")[0].strip(), formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--envs", nargs="+", default=list(ENVS), choices=list(ENVS))
-    parser.add_argument("--algos", nargs="+", default=list(ALGOS), choices=list(ALGOS))
+    parser.add_argument("--algos", nargs="+", default=list(ALGOS), choices=list(TRAIN_ALGOS))
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     parser.add_argument("--steps", nargs="*", default=[], metavar="ENV=N", help="override the configs' budgets")
     parser.add_argument("--jobs", type=int, default=2, help="runs in parallel (each uses one torch thread)")
     parser.add_argument(
-        "--oracle-envs", nargs="*", default=None, choices=list(ENVS), help="envs to run sac_oracle on (default: all)"
+        "--oracle-envs", nargs="*", default=None, choices=list(ENVS), help="envs to run the oracles on (default: all)"
     )
     parser.add_argument("--log-folder", default=os.path.join(ROOT, "logs", "bench_learning"))
     parser.add_argument("--out", default=os.path.join(ROOT, "benchmarks", "results"))
@@ -324,7 +364,9 @@ def main() -> None:
 
     started = time.time()
     oracle_envs = args.envs if args.oracle_envs is None else args.oracle_envs
-    jobs = [(e, a, s) for e in args.envs for s in args.seeds for a in args.algos if a != "sac_oracle" or e in oracle_envs]
+    jobs = [
+        (e, a, s) for e in args.envs for s in args.seeds for a in args.algos if not a.endswith("_oracle") or e in oracle_envs
+    ]
     print(f"{len(jobs)} runs, {args.jobs} at a time; logs under {args.log_folder}", flush=True)
     with ThreadPoolExecutor(max_workers=args.jobs) as pool:
         found = list(pool.map(lambda job: run_one(*job, steps.get(job[0]), args.log_folder, args.reuse_only), jobs))
@@ -367,7 +409,9 @@ def main() -> None:
     ]
     verdicts = []
     for env_key in envs:
-        table, means = summarise(results, env_key, [a for a in args.algos if a != "sac_oracle" or env_key in oracle_envs])
+        table, means = summarise(
+            results, env_key, [a for a in args.algos if not a.endswith("_oracle") or env_key in oracle_envs]
+        )
         lines += [*table, ""]
         text = f"**{ENVS[env_key][0]}**: {verdict(means)}"
         verdicts.append(text)
