@@ -44,9 +44,10 @@ import numpy as np
 import torch as th
 from scipy import stats
 
-from sb3_melts.cli.experiment import ALGOS as TRAIN_ALGOS
-
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)  # the checkout's package, also without an install
+from sb3_melts.cli.experiment import ALGOS as TRAIN_ALGOS  # noqa: E402
+
 ENVS = {
     "point": ("MeltsPoint-v0", os.path.join(ROOT, "configs", "point_cpu.yml")),
     "goal2": ("MeltsCheetahGoal2-v0", os.path.join(ROOT, "configs", "cheetah_goal2_cpu.yml")),
