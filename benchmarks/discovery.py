@@ -37,42 +37,39 @@ import sys
 import gymnasium as gym
 import numpy as np
 import torch as th
-import yaml
 from sklearn.linear_model import LogisticRegression
 from sklearn.model_selection import cross_val_score
 
 import melts_envs  # noqa: F401  (registers the suites)
+from sb3_melts.cli.envs import make_env
 from sb3_melts.cli.experiment import ALGO_SPECS
+from sb3_melts.cli.resume import read_run_config
+from sb3_melts.common.config import ConfigError
 from sb3_melts.common.evaluation import clustering_scores, evaluate_tasks
-from sb3_melts.common.wrappers import ContextObservation
 from sb3_melts.dpmm import DPMM
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-def load_run(run_dir: str) -> tuple[str, object]:
-    """:return: the env id of a run folder ``.../<algo>/<EnvId>_<n>`` and its final model, on the CPU"""
+def load_run(run_dir: str) -> object:
+    """:return: the final model of a run folder ``.../<algo>/<EnvId>_<n>``, on the CPU"""
     env_id = os.path.basename(run_dir).rsplit("_", 1)[0]
     spec = ALGO_SPECS[os.path.basename(os.path.dirname(run_dir))]
     cls = getattr(importlib.import_module(spec.module), spec.class_name)
-    return env_id, cls.load(os.path.join(run_dir, f"{env_id}.zip"), device="cpu")
+    return cls.load(os.path.join(run_dir, f"{env_id}.zip"), device="cpu")
 
 
-def make_run_env(run_dir: str, env_id: str, split: str) -> gym.Env:
+def make_run_env(run_dir: str, split: str, context_size: int) -> gym.Env:
     """
-    The suite as the run trained (``split="train"``) or evaluated (``"test"``) on: with the ``env_kwargs`` (and for
-    the test split ``eval_env_kwargs``) of its ``config.yml``, e.g. ``reward_mode="paper"``, whose rewards the
-    latents were learned from. A run folder without a config gets the suite's defaults.
+    The suite as the run trained (``split="train"``) or evaluated (``"test"``) on, with the ``env_kwargs`` (and
+    ``eval_env_kwargs``) its ``config.yml`` records, e.g. ``reward_mode="paper"``, whose rewards the latents were
+    learned from, in the context window of ``context_size`` transitions: ``train.py``'s own reader and env builder.
     """
-    path = os.path.join(run_dir, env_id, "config.yml")
-    conf = {}
-    if os.path.exists(path):
-        with open(path) as file:
-            conf = yaml.safe_load(file) or {}
-    kwargs = dict(conf.get("env_kwargs") or {})
-    if split == "test":
-        kwargs.update(conf.get("eval_env_kwargs") or {})
-    return gym.make(env_id, **{**kwargs, "split": split})
+    try:
+        exp = read_run_config(run_dir)
+    except ConfigError as err:
+        raise SystemExit(f"{run_dir}: cannot rebuild the run's env ({err})") from None
+    return make_env(exp, split, context_size=context_size)
 
 
 def probe_accuracy(latents: np.ndarray, base_task_ids: np.ndarray, seed: int = 0) -> float:
@@ -89,17 +86,20 @@ def probe_accuracy(latents: np.ndarray, base_task_ids: np.ndarray, seed: int = 0
 
 def score_run(run_dir: str, n_points: int = 800, seed: int = 0) -> dict:
     """The DPMM's K and both protocols' scores for one run folder (see the module docstring)."""
-    env_id, model = load_run(run_dir)
+    model = load_run(run_dir)
     weights = np.asarray(model.prior.weights, dtype=np.float64)
     out = {"run": run_dir, "K": int(model.prior.n_components), "K_1pct": int(np.sum(weights >= 0.01))}
     for split in ("train", "test"):
-        envs = [ContextObservation(make_run_env(run_dir, env_id, split), model.context_size) for _ in range(8)]
+        envs = [make_run_env(run_dir, split, model.context_size) for _ in range(8)]
         tasks = list(envs[0].unwrapped.tasks(split))
         result = evaluate_tasks(model, envs[0], tasks=tasks, seed=seed, latent_points=n_points, parallel_envs=envs)
-        ari, nmi = clustering_scores(result.latent_base_task_ids, result.latent_clusters)
+        clusters = result.latent_clusters
+        # a run that ended before the DPMM's first fit has no clusters (eval.csv's dpmm_ari is nan then too)
+        fitted = clusters is not None
+        ari, nmi = clustering_scores(result.latent_base_task_ids, clusters) if fitted else (float("nan"), float("nan"))
         out[split] = {
-            "n": len(result.latent_clusters),
-            "K_used": len(np.unique(result.latent_clusters)),
+            "n": len(result.latents),
+            "K_used": len(np.unique(clusters)) if fitted else 0,
             "ari": ari,
             "nmi": nmi,
             "probe": probe_accuracy(result.latents, result.latent_base_task_ids, seed),
@@ -120,12 +120,12 @@ def behaviour_counts(run_dir: str, n_tasks: int = 10, seed: int = 0) -> dict[str
     :return: cluster weights, points per cluster for ``pool`` (empty for a ``fit_recent`` run, which keeps no pool)
         and each behaviour, and K of the cold refits (:func:`refit_levers`; empty without a pool)
     """
-    env_id, model = load_run(run_dir)
+    model = load_run(run_dir)
     dpmm = model.prior.dpmm
     k = int(dpmm.n_components_)
     pool = model.task_learner.latent_pool.cpu().numpy().astype(np.float64)
     out = {"pool": np.bincount(dpmm.predict(pool), minlength=k).tolist() if len(pool) else []}
-    env = ContextObservation(make_run_env(run_dir, env_id, "train"), model.context_size)
+    env = make_run_env(run_dir, "train", model.context_size)
     rng = np.random.default_rng(seed)
     for mode in ("deterministic", "random", "halved"):
         counts = np.zeros(k, dtype=np.int64)
