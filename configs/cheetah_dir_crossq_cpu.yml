@@ -5,7 +5,8 @@
 # updated every 3rd step). Measured in docs/learning.md ("Seventh session"), 3 seeds at 100k env steps: 1061.8 +- 127.1
 # (forward +1026.1 / backward +1097.6; both directions above +200 from 40-50k steps) against 604.1 +- 104.5 for the
 # SAC backbone, DPMM K 2-3 for the 2 directions, at 1,590-1,730 s of one core per run (the SAC backbone: 1,610-1,615 s).
-# Baselines on the same settings and budget: --algo melts_crossq_gauss | crossq | crossq_oracle.
+# Baselines on the same settings and budget: --algo melts_crossq_gauss | crossq | crossq_oracle (measured in the
+# "Eighth session": MELTS-Gauss 977.0 +- 169.6 over 3 seeds, behind MELTS-DPMM on each; CrossQ without context -8.6 / -8.4).
 description: "MELTS (CrossQ backbone) on MeltsCheetahDir-v0, CPU learning setting (docs/learning.md)"
 algo: melts_crossq_dpmm
 env: MeltsCheetahDir-v0
