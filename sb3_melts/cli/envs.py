@@ -29,6 +29,20 @@ def melts_probe_steps(exp: Experiment) -> int:
     return int((exp.hyperparams.get("task_inference_kwargs") or {}).get("probe_steps", 0))
 
 
+def baseline_probe(exp: Experiment) -> tuple[int, str]:
+    """
+    The exploratory prefix a baseline runs inside ``reset()`` (:class:`~sb3_melts.common.probes.ProbeInReset`): the
+    ``probe_steps`` and ``probe`` of the config's ``task_inference_kwargs``, so that the baselines of a MELTS config
+    with a prefix run on the same settings. ``(0, ...)`` for a MELTS algorithm (its own policy runs the probe) or a
+    config without a prefix.
+    """
+    from sb3_melts.melts.settings import TaskInferenceSettings
+
+    kwargs = {} if exp.spec.is_melts else (exp.ignored.get("task_inference_kwargs") or {})
+    probe = kwargs.get("probe", TaskInferenceSettings.probe)
+    return int(kwargs.get("probe_steps", 0)), str(probe)
+
+
 def make_env(
     exp: Experiment,
     split: str = "train",
@@ -37,13 +51,19 @@ def make_env(
     probe_steps: int = 0,
 ) -> gym.Env:
     """
-    One env of the experiment, wrapped as the algorithm needs it: the oracle's task features for ``sac_oracle``,
-    the context window (``ContextObservation``) for SACMelts when ``context_size`` is given.
+    One env of the experiment, wrapped as the algorithm needs it: a baseline's exploratory prefix
+    (:func:`baseline_probe`), the oracle's task features for ``sac_oracle``, the context window
+    (``ContextObservation``) for SACMelts when ``context_size`` is given.
     """
     kwargs = dict(exp.env_kwargs)
     if split == "test":
         kwargs = {**kwargs, **exp.eval_env_kwargs, "split": "test"}
     env = gym.make(f"melts_envs:{exp.env}", render_mode=render_mode, **kwargs)
+    baseline_steps, probe = baseline_probe(exp)
+    if baseline_steps:
+        from sb3_melts.common.probes import ProbeInReset
+
+        env = ProbeInReset(env, probe_steps=baseline_steps, probe=probe)  # type: ignore[arg-type]
     if exp.spec.oracle:
         from sb3_melts.common.oracle import TaskInObservation
 
@@ -65,6 +85,9 @@ def make_train_env(exp: Experiment, monitor_dir: str | None = None, append: bool
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
+    steps, probe = baseline_probe(exp)
+    if steps:
+        print(f"{exp.algo} runs the config's exploratory prefix ({steps} steps of the {probe!r} probe) inside reset()")
     return make_vec_env(
         EnvFactory(exp),
         n_envs=exp.n_envs,
@@ -80,8 +103,13 @@ def zoo_env_wrapper(exp: Experiment) -> Any:
     The wrappers of the experiment's envs as rl-zoo3's ``env_wrapper`` hyperparameter names them (written into
     ``config.yml``, so that ``rl_zoo3.enjoy`` rebuilds the env the model acts in).
     """
+    baseline_steps, probe = baseline_probe(exp)
+    prefix = [{"sb3_melts.common.probes.ProbeInReset": {"probe_steps": baseline_steps, "probe": probe}}]
     if exp.spec.oracle:
-        return "sb3_melts.common.oracle.TaskInObservation"
+        oracle = "sb3_melts.common.oracle.TaskInObservation"
+        return [*prefix, oracle] if baseline_steps else oracle
+    if baseline_steps:
+        return prefix
     context_size = melts_context_size(exp)
     if context_size is None:
         return None

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from gymnasium import spaces
 
-from sb3_melts.common.probes import Probe, probe_actions
+from sb3_melts.common.probes import Probe, env_probe_actions, probe_actions
 from sb3_melts.common.wrappers import ContextLayout
 
 
@@ -25,10 +25,7 @@ class ProbePrefix:
     def __init__(self, layout: ContextLayout, probe: Probe, action_space: spaces.Box) -> None:
         self.layout = layout
         self.scaled = probe_actions(probe, layout.probe_steps, layout.action_dim)
-        low, high = action_space.low.astype(np.float64), action_space.high.astype(np.float64)
-        finite = bool(np.all(np.isfinite(low)) and np.all(np.isfinite(high)))
-        # unbounded actions: the probe's values as they are (SB3 does not rescale those either)
-        self.unscaled = (low + 0.5 * (self.scaled + 1.0) * (high - low)) if finite else self.scaled.astype(np.float64)
+        self.unscaled = env_probe_actions(probe, layout.probe_steps, action_space)
         start = layout.mask_slice.start
         self._mask = slice(start, start + layout.probe_steps)
 
