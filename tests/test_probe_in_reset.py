@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import inspect
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -12,7 +14,8 @@ import melts_envs  # noqa: F401
 from sb3_melts.cli.envs import baseline_probe, make_env, zoo_env_wrapper
 from sb3_melts.cli.resolve import build_experiments
 from sb3_melts.common.oracle import TaskInObservation
-from sb3_melts.common.probes import ProbeInReset, env_probe_actions
+from sb3_melts.common.probes import DEFAULT_PROBE, ProbeInReset, env_probe_actions
+from sb3_melts.melts.settings import TaskInferenceSettings
 
 K = 5
 
@@ -92,6 +95,14 @@ def test_baselines_of_a_prefix_config_run_the_same_probe(tmp_path, algo) -> None
     wrapper = zoo_env_wrapper(exp)
     assert wrapper[0] == {"sb3_melts.common.probes.ProbeInReset": {"probe_steps": K, "probe": "random"}}
     assert wrapper[1:] == (["sb3_melts.common.oracle.TaskInObservation"] if algo == "sac_oracle" else [])
+
+
+def test_one_default_probe(tmp_path) -> None:
+    conf = tmp_path / "c.yml"
+    conf.write_text("env: MeltsPoint-v0\nhyperparams: {task_inference_kwargs: {probe_steps: 3}}\n")
+    (exp,), _ = build_experiments(["--conf", str(conf), "--algo", "sac", "-n", "20"])
+    default = inspect.signature(ProbeInReset).parameters["probe"].default
+    assert baseline_probe(exp) == (3, DEFAULT_PROBE) and TaskInferenceSettings().probe == DEFAULT_PROBE == default
 
 
 def test_melts_and_prefixless_configs_get_no_reset_probe(tmp_path) -> None:

@@ -36,10 +36,10 @@ def baseline_probe(exp: Experiment) -> tuple[int, str]:
     with a prefix run on the same settings. ``(0, ...)`` for a MELTS algorithm (its own policy runs the probe) or a
     config without a prefix.
     """
-    from sb3_melts.melts.settings import TaskInferenceSettings
+    from sb3_melts.common.probes import DEFAULT_PROBE
 
     kwargs = {} if exp.spec.is_melts else (exp.ignored.get("task_inference_kwargs") or {})
-    probe = kwargs.get("probe", TaskInferenceSettings.probe)
+    probe = kwargs.get("probe", DEFAULT_PROBE)
     return int(kwargs.get("probe_steps", 0)), str(probe)
 
 

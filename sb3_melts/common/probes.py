@@ -17,6 +17,8 @@ from sb3_melts.checks import check_choice, check_int, check_probe_steps
 
 Probe = Literal["sine", "random"]
 PROBES: tuple[str, ...] = get_args(Probe)
+#: the probe of a prefix that names none (``TaskInferenceSettings.probe``, :class:`ProbeInReset`)
+DEFAULT_PROBE: Probe = "sine"
 
 #: period of the ``"sine"`` probe in env steps (on MuJoCo's Half-Cheetah, 0.5 s: a gait that moves the body)
 SINE_PERIOD = 10
@@ -81,7 +83,7 @@ class ProbeInReset(gym.Wrapper, gym.utils.RecordConstructorArgs):
     :param probe: the open-loop probe (:data:`PROBES`)
     """
 
-    def __init__(self, env: gym.Env, probe_steps: int, probe: Probe = "sine") -> None:
+    def __init__(self, env: gym.Env, probe_steps: int, probe: Probe = DEFAULT_PROBE) -> None:
         gym.utils.RecordConstructorArgs.__init__(self, probe_steps=probe_steps, probe=probe)
         gym.Wrapper.__init__(self, env)
         if check_probe_steps(probe_steps) < 1:

@@ -26,7 +26,7 @@ from sb3_melts.checks import (
     check_sizes,
 )
 from sb3_melts.common.buffers import RECONSTRUCTIONS, Reconstruction
-from sb3_melts.common.probes import PROBES, Probe
+from sb3_melts.common.probes import DEFAULT_PROBE, PROBES, Probe
 from sb3_melts.common.recency import Recency, check_recency
 from sb3_melts.task_inference.init import WeightInit, check_weight_init
 from sb3_melts.task_inference.losses import LossWeights
@@ -135,7 +135,7 @@ class TaskInferenceSettings:
     weight_init: WeightInit = "pytorch"
     context_encoder_class: type | None = None
     probe_steps: int = 0
-    probe: Probe = "sine"
+    probe: Probe = DEFAULT_PROBE
     standardize_targets: bool = False
 
     def __post_init__(self) -> None:
