@@ -12,6 +12,7 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import melts_envs  # noqa: F401
 from sb3_melts.cli.envs import baseline_probe, make_env, zoo_env_wrapper
+from sb3_melts.cli.config import ConfigError
 from sb3_melts.cli.resolve import build_experiments
 from sb3_melts.common.oracle import TaskInObservation
 from sb3_melts.common.probes import DEFAULT_PROBE, ProbeInReset, env_probe_actions
@@ -63,7 +64,7 @@ def test_probe_in_reset_passes_the_env_checkers_and_keeps_the_task() -> None:
 
 
 def test_probe_in_reset_refuses_bad_input() -> None:
-    with pytest.raises(ValueError, match="probe_steps >= 1"):
+    with pytest.raises(ValueError, match="ProbeInReset's probe_steps must be an integer >= 1, got 0"):
         ProbeInReset(gym.make("MeltsPoint-v0"), probe_steps=0)
     with pytest.raises(ValueError, match="probe"):
         ProbeInReset(gym.make("MeltsPoint-v0"), probe_steps=3, probe="gait")  # type: ignore[arg-type]
@@ -74,11 +75,10 @@ def test_probe_in_reset_refuses_bad_input() -> None:
         short.reset(seed=0)
 
 
-def _experiment(tmp_path, algo: str, probe_steps: int = K):
+def _experiment(tmp_path, algo: str, probe_steps: object = K, probe: str = "random"):
     conf = tmp_path / "c.yml"
     conf.write_text(
-        "env: MeltsPoint-v0\n"
-        f"hyperparams: {{task_inference_kwargs: {{probe_steps: {probe_steps}, probe: random}}, learning_starts: 10}}\n"
+        f"env: MeltsPoint-v0\nhyperparams: {{task_inference_kwargs: {{probe_steps: {probe_steps}, probe: {probe}}}}}\n"
     )
     (exp,), _ = build_experiments(["--conf", str(conf), "--algo", algo, "-n", "20"])
     return exp
@@ -95,6 +95,19 @@ def test_baselines_of_a_prefix_config_run_the_same_probe(tmp_path, algo) -> None
     wrapper = zoo_env_wrapper(exp)
     assert wrapper[0] == {"sb3_melts.common.probes.ProbeInReset": {"probe_steps": K, "probe": "random"}}
     assert wrapper[1:] == (["sb3_melts.common.oracle.TaskInObservation"] if algo == "sac_oracle" else [])
+
+
+@pytest.mark.parametrize(
+    "probe_steps, probe, match",
+    [
+        (3, "gait", r"task_inference_kwargs\['probe'\] must be one of \('sine', 'random'\), got 'gait'"),
+        (-2, "random", r"task_inference_kwargs\['probe_steps'\] must be an integer >= 0, got -2"),
+        ("x", "random", r"task_inference_kwargs\['probe_steps'\] must be an integer >= 0, got 'x'"),
+    ],
+)
+def test_a_baselines_bad_probe_is_refused_before_the_run(tmp_path, probe_steps, probe, match) -> None:
+    with pytest.raises(ConfigError, match=r"Bad hyperparameters for --algo sac_oracle \(SAC\): " + match):
+        _experiment(tmp_path, "sac_oracle", probe_steps, probe)
 
 
 def test_one_default_probe(tmp_path) -> None:

@@ -35,12 +35,15 @@ def baseline_probe(exp: Experiment) -> tuple[int, str]:
     ``probe_steps`` and ``probe`` of the config's ``task_inference_kwargs``, so that the baselines of a MELTS config
     with a prefix run on the same settings. ``(0, ...)`` for a MELTS algorithm (its own policy runs the probe) or a
     config without a prefix.
+
+    :raises ValueError: for a ``probe_steps`` or ``probe`` the MELTS settings would refuse too
     """
-    from sb3_melts.common.probes import DEFAULT_PROBE
+    from sb3_melts.checks import check_choice, check_probe_steps
+    from sb3_melts.common.probes import DEFAULT_PROBE, PROBES
 
     kwargs = {} if exp.spec.is_melts else (exp.ignored.get("task_inference_kwargs") or {})
-    probe = kwargs.get("probe", DEFAULT_PROBE)
-    return int(kwargs.get("probe_steps", 0)), str(probe)
+    steps = check_probe_steps(kwargs.get("probe_steps", 0), "task_inference_kwargs['probe_steps']")
+    return steps, check_choice("task_inference_kwargs['probe']", kwargs.get("probe", DEFAULT_PROBE), PROBES)
 
 
 def make_env(
@@ -85,9 +88,6 @@ def make_train_env(exp: Experiment, monitor_dir: str | None = None, append: bool
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
-    steps, probe = baseline_probe(exp)
-    if steps:
-        print(f"{exp.algo} runs the config's exploratory prefix ({steps} steps of the {probe!r} probe) inside reset()")
     return make_vec_env(
         EnvFactory(exp),
         n_envs=exp.n_envs,

@@ -18,6 +18,7 @@ import yaml
 from threadpoolctl import threadpool_limits
 
 from sb3_melts.cli.envs import (
+    baseline_probe,
     continued_counters,
     make_env,
     make_train_env,
@@ -120,6 +121,12 @@ def _save_interrupted(model: Any, exp: Experiment, run_dir: str, meta_eval: Any,
     )
 
 
+def _announce_baseline_probe(exp: Experiment) -> None:
+    steps, probe = baseline_probe(exp)
+    if steps:
+        print(f"{exp.algo} runs the config's exploratory prefix ({steps} steps of the {probe!r} probe) inside reset()")
+
+
 def run_experiment(
     exp: Experiment, run_dir: str | None = None, argv: list[str] | None = None, resume: bool = False
 ) -> dict[str, Any]:
@@ -186,6 +193,7 @@ def run_experiment(
             raise
         _write_run_files(run_dir, exp, argv)
     print(f"Run directory: {run_dir}")
+    _announce_baseline_probe(exp)
     model.set_logger(_make_logger(run_dir, exp, resumed=resume))
 
     context_size = _context_size(model) if exp.spec.is_melts else None

@@ -86,9 +86,7 @@ class ProbeInReset(gym.Wrapper, gym.utils.RecordConstructorArgs):
     def __init__(self, env: gym.Env, probe_steps: int, probe: Probe = DEFAULT_PROBE) -> None:
         gym.utils.RecordConstructorArgs.__init__(self, probe_steps=probe_steps, probe=probe)
         gym.Wrapper.__init__(self, env)
-        if check_probe_steps(probe_steps) < 1:
-            raise ValueError(f"ProbeInReset needs probe_steps >= 1, got {probe_steps}")
-        self.probe_steps = int(probe_steps)
+        self.probe_steps = check_int("ProbeInReset's probe_steps", probe_steps)
         self.probe = probe
         self._actions = env_probe_actions(probe, self.probe_steps, env.action_space).astype(env.action_space.dtype)
         self._pending: float | None = None  # the probe's return, paid with the agent's first step
