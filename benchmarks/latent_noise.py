@@ -1,0 +1,96 @@
+"""
+How much of the base task survives in the z the backbone's updates get: the posterior's mean against a sample of it.
+
+With ``sac_context="sample"`` (the reference) the actor and critics are trained on, and the stochastic actor acts on,
+a draw z ~ N(mu, sigma^2) of the posterior, not its mean. When sigma is large against the spread of the means
+between base tasks, the draw hides the task from the policy even where the encoder has found it. For a MELTS model
+this measures, on windows after the exploratory prefix of one deterministic episode per test task:
+
+- the posterior's std (per dim, the root of the mean variance over windows and dims);
+- the spread of the mean latents between base tasks (the std over base tasks of their mean latent, per dim, then the
+  root mean square over dims) and within them (the root mean square of each base task's std);
+- a linear probe of the base task (5-fold cross-validated logistic regression, as ``discovery.py``) from the means
+  and from one draw per window (seeded).
+
+A probe from draws far below the probe from means says the sampled z the policy learns on is noisier than the
+task signal; a small gap says ``sac_context`` cannot matter.
+
+Usage::
+
+    python benchmarks/latent_noise.py RUN_DIR [--model RUN_DIR/rl_model_40000_steps.zip] [--points 800]
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import importlib
+import os
+
+import numpy as np
+import torch as th
+
+from discovery import load_run, make_run_env, probe_accuracy
+from sb3_melts.cli.experiment import ALGO_SPECS
+from sb3_melts.common.evaluation import run_episode
+
+
+def load_model(run_dir: str, model_path: str | None) -> object:
+    """:return: the run's final model, or the zip at ``model_path`` (a checkpoint of the same run), on the CPU"""
+    if model_path is None:
+        return load_run(run_dir)
+    spec = ALGO_SPECS[os.path.basename(os.path.dirname(os.path.abspath(run_dir)))]
+    cls = getattr(importlib.import_module(spec.module), spec.class_name)
+    return cls.load(model_path, device="cpu")
+
+
+def latent_noise(model, env, n_points: int, seed: int = 0) -> dict[str, float]:
+    """The measures of the module docstring on one deterministic episode per test task of ``env``."""
+    skip = int(getattr(model, "probe_steps", 0))
+    observations, ids = [], []
+    for i, task in enumerate(env.unwrapped.tasks("test")):
+        result, _ = run_episode(model, env, task, seed=seed + i, deterministic=True, keep_observations=True)
+        observations.append(result.observations[skip:])
+        ids.append(result.base_task_ids[skip:])
+    obs, base = np.concatenate(observations), np.concatenate(ids)
+    pick = np.unique(np.linspace(0, len(obs) - 1, min(n_points, len(obs))).astype(np.int64))
+    inferred = model.infer_task(obs[pick])
+    mu, var, base = inferred.mean.astype(np.float64), np.exp(inferred.log_var.astype(np.float64)), base[pick]
+    draws = mu + np.sqrt(var) * np.random.default_rng(seed).standard_normal(mu.shape)
+    labels = np.unique(base)
+    centres = np.stack([mu[base == b].mean(axis=0) for b in labels])
+    within = np.stack([mu[base == b].std(axis=0) for b in labels])
+    return {
+        "n": float(len(mu)),
+        "posterior_std": float(np.sqrt(var.mean())),
+        "between_std": float(np.sqrt((centres.std(axis=0) ** 2).mean())),
+        "within_std": float(np.sqrt((within**2).mean())),
+        "probe_mean": probe_accuracy(mu, base, seed),
+        "probe_draw": probe_accuracy(draws, base, seed),
+        "chance": 1.0 / len(labels),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__.split("::")[0].strip(), formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("run_dir", help="a train.py run folder of a MELTS algorithm")
+    parser.add_argument("--model", default=None, help="a checkpoint zip of that run (default: the final model)")
+    parser.add_argument("--points", type=int, default=800, help="windows scored")
+    args = parser.parse_args()
+    th.set_num_threads(1)
+    model = load_model(args.run_dir, args.model)
+    env = make_run_env(args.run_dir, "test", model.context_size, getattr(model, "probe_steps", 0))
+    m = latent_noise(model, env, args.points)
+    print(f"- {args.model or args.run_dir}, {datetime.datetime.now().strftime('%Y-%m-%d %H:%M')}, CPU")
+    print("| windows | posterior std | between base tasks | within base tasks | probe from means | from draws | chance |")
+    print("|---:|---:|---:|---:|---:|---:|---:|")
+    print(
+        f"| {m['n']:.0f} | {m['posterior_std']:.3f} | {m['between_std']:.3f} | {m['within_std']:.3f} "
+        f"| {m['probe_mean']:.2f} | {m['probe_draw']:.2f} | {m['chance']:.2f} |"
+    )
+
+
+if __name__ == "__main__":
+    main()
