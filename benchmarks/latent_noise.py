@@ -17,7 +17,7 @@ task signal; a small gap says ``sac_context`` cannot matter.
 
 Usage::
 
-    python benchmarks/latent_noise.py RUN_DIR [--model RUN_DIR/rl_model_40000_steps.zip] [--points 800]
+    python benchmarks/latent_noise.py RUN_DIR [--model RUN_DIR/checkpoints/ckpt_40000/model.zip] [--points 800]
 """
 
 from __future__ import annotations
