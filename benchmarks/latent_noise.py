@@ -32,7 +32,7 @@ import torch as th
 
 from discovery import load_run, make_run_env, probe_accuracy
 from sb3_melts.cli.experiment import ALGO_SPECS
-from sb3_melts.common.evaluation import run_episode
+from sb3_melts.common.evaluation import evaluate_tasks
 
 
 def load_model(run_dir: str, model_path: str | None) -> object:
@@ -47,15 +47,8 @@ def load_model(run_dir: str, model_path: str | None) -> object:
 def latent_noise(model, env, n_points: int, seed: int = 0) -> dict[str, float]:
     """The measures of the module docstring on one deterministic episode per test task of ``env``."""
     skip = int(getattr(model, "probe_steps", 0))
-    observations, ids = [], []
-    for i, task in enumerate(env.unwrapped.tasks("test")):
-        result, _ = run_episode(model, env, task, seed=seed + i, deterministic=True, keep_observations=True)
-        observations.append(result.observations[skip:])
-        ids.append(result.base_task_ids[skip:])
-    obs, base = np.concatenate(observations), np.concatenate(ids)
-    pick = np.unique(np.linspace(0, len(obs) - 1, min(n_points, len(obs))).astype(np.int64))
-    inferred = model.infer_task(obs[pick])
-    mu, var, base = inferred.mean.astype(np.float64), np.exp(inferred.log_var.astype(np.float64)), base[pick]
+    result = evaluate_tasks(model, env, seed=seed, latent_points=n_points, latent_skip=skip)
+    mu, var, base = result.latents, np.exp(result.latent_log_vars), result.latent_base_task_ids
     draws = mu + np.sqrt(var) * np.random.default_rng(seed).standard_normal(mu.shape)
     labels = np.unique(base)
     centres = np.stack([mu[base == b].mean(axis=0) for b in labels])

@@ -163,6 +163,18 @@ def oracle_buffer(n_episodes: int = 12, length: int = 25, seed: int = 0):
     return buffer
 
 
+def test_latents_come_with_their_log_variances():
+    """evaluate_tasks keeps each scored window's posterior mean and log-variance, row for row (latent_noise.py reads
+    both): the oracle model's means are its one-hot features + 0.01, its log-variances 0."""
+    env = TaskInObservation(gym.make("MeltsPoint-v0", split="test"))
+    tasks = env.unwrapped.tasks("test")[:6]
+    result = evaluate_tasks(OracleClusterModel("exact"), env, tasks, seed=0, latent_points=40, latent_skip=5)
+    assert result.latents.shape == result.latent_log_vars.shape == (40, 3)
+    np.testing.assert_allclose(result.latent_log_vars, 0.0)
+    expected = np.eye(3)[result.latent_base_task_ids] + 0.01
+    np.testing.assert_allclose(result.latents, expected, rtol=1e-6)
+
+
 @pytest.mark.parametrize("clusters", ["exact", "shuffled", "split"])
 def test_cluster_scores_of_both_protocols(tmp_path, clusters):
     """Known clusterings, scored under both protocols: the test episodes (TaskInObservation's features) and the

@@ -226,7 +226,8 @@ class MetaEvalResult:
     base_tasks: tuple[str, ...]
     switch_returns: list[float] = field(default_factory=list)  # one per task switch
     switch_recovery: list[float] = field(default_factory=list)  # steps to recover per switch (NaN: too short)
-    latents: np.ndarray | None = None  # (N, latent_dim)
+    latents: np.ndarray | None = None  # (N, latent_dim) posterior means
+    latent_log_vars: np.ndarray | None = None  # (N, latent_dim) their posterior log-variances
     latent_base_task_ids: np.ndarray | None = None  # (N,)
     latent_clusters: np.ndarray | None = None  # (N,) or None without a DPMM
     episode_returns: np.ndarray | None = None  # (n_tasks, n_episodes) every zero-shot episode's return
@@ -257,19 +258,19 @@ class MetaEvalResult:
         }
 
 
-def _infer_task(model: Any, observations: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None]:
+def _infer_task(model: Any, observations: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None, np.ndarray | None]:
     """
-    Latent means and (with a DPMM) clusters from ``model.infer_task`` (which returns an
-    :class:`~sb3_melts.melts.algorithm.InferredTask`); (None, None) for models without it.
+    Latent means, log-variances and (with a DPMM) clusters from ``model.infer_task`` (which returns an
+    :class:`~sb3_melts.melts.algorithm.InferredTask`); (None, None, None) for models without it.
     """
     infer = getattr(model, "infer_task", None)
     if infer is None or observations.size == 0:
-        return None, None
+        return None, None, None
     inferred = infer(observations)  # an InferredTask of the MELTS algorithms: mean, log_var, cluster
     mean, cluster = np.asarray(inferred.mean, dtype=np.float64), inferred.cluster
     if cluster is not None:
         cluster = np.asarray(cluster).reshape(-1).astype(np.int64)
-    return mean, cluster
+    return mean, np.asarray(inferred.log_var, dtype=np.float64), cluster
 
 
 def evaluate_tasks(
@@ -375,11 +376,11 @@ def evaluate_tasks(
             )
             few[i] = result.episode_return
             few_successes[i] = _success_value(result)
-    latents = latent_ids = clusters = None
+    latents = log_vars = latent_ids = clusters = None
     if kept_obs:
         observations, ids = np.concatenate(kept_obs), np.concatenate(kept_ids)
         pick = np.unique(np.linspace(0, len(observations) - 1, min(latent_points, len(observations))).astype(np.int64))
-        latents, clusters = _infer_task(model, observations[pick])
+        latents, log_vars, clusters = _infer_task(model, observations[pick])
         latent_ids = ids[pick] if latents is not None else None
     return MetaEvalResult(
         tasks=tasks,
@@ -389,6 +390,7 @@ def evaluate_tasks(
         switch_returns=switch_returns,
         switch_recovery=switch_recovery,
         latents=latents,
+        latent_log_vars=log_vars,
         latent_base_task_ids=latent_ids,
         latent_clusters=clusters,
         episode_returns=episode_returns,
@@ -430,7 +432,7 @@ def buffer_latents(
     observations[:, : layout.obs_dim] = samples.observations.cpu().numpy()
     observations[:, layout.window_slice] = samples.contexts[:, :n_w].cpu().numpy().reshape(len(flat), -1)
     observations[:, layout.mask_slice] = samples.context_masks[:, :n_w].cpu().numpy()
-    latents, clusters = _infer_task(model, observations)
+    latents, _, clusters = _infer_task(model, observations)
     return latents, samples.task_ids.cpu().numpy().astype(np.int64), clusters
 
 
