@@ -51,12 +51,16 @@ from sb3_melts.dpmm import DPMM
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-def load_run(run_dir: str) -> object:
-    """:return: the final model of a run folder ``.../<algo>/<EnvId>_<n>``, on the CPU"""
+def load_run(run_dir: str, model_path: str | None = None) -> object:
+    """
+    :return: the final model of a run folder ``.../<algo>/<EnvId>_<n>``, or the zip at ``model_path`` (a checkpoint
+        of the same run), on the CPU
+    """
+    run_dir = os.path.abspath(run_dir)
     env_id = os.path.basename(run_dir).rsplit("_", 1)[0]
     spec = ALGO_SPECS[os.path.basename(os.path.dirname(run_dir))]
     cls = getattr(importlib.import_module(spec.module), spec.class_name)
-    return cls.load(os.path.join(run_dir, f"{env_id}.zip"), device="cpu")
+    return cls.load(model_path or os.path.join(run_dir, f"{env_id}.zip"), device="cpu")
 
 
 def make_run_env(run_dir: str, split: str, context_size: int, probe_steps: int = 0) -> gym.Env:

@@ -24,24 +24,12 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import importlib
-import os
 
 import numpy as np
 import torch as th
 
 from discovery import load_run, make_run_env, probe_accuracy
-from sb3_melts.cli.experiment import ALGO_SPECS
 from sb3_melts.common.evaluation import evaluate_tasks
-
-
-def load_model(run_dir: str, model_path: str | None) -> object:
-    """:return: the run's final model, or the zip at ``model_path`` (a checkpoint of the same run), on the CPU"""
-    if model_path is None:
-        return load_run(run_dir)
-    spec = ALGO_SPECS[os.path.basename(os.path.dirname(os.path.abspath(run_dir)))]
-    cls = getattr(importlib.import_module(spec.module), spec.class_name)
-    return cls.load(model_path, device="cpu")
 
 
 def latent_noise(model, env, n_points: int, seed: int = 0) -> dict[str, float]:
@@ -73,7 +61,7 @@ def main() -> None:
     parser.add_argument("--points", type=int, default=800, help="windows scored")
     args = parser.parse_args()
     th.set_num_threads(1)
-    model = load_model(args.run_dir, args.model)
+    model = load_run(args.run_dir, args.model)
     env = make_run_env(args.run_dir, "test", model.context_size, getattr(model, "probe_steps", 0))
     m = latent_noise(model, env, args.points)
     print(f"- {args.model or args.run_dir}, {datetime.datetime.now().strftime('%Y-%m-%d %H:%M')}, CPU")
