@@ -138,6 +138,7 @@ def test_gauss_sets_aside_the_dpmms_fit_settings_of_a_shared_config():
         (["--preset", "gpu"], "Valid choices: cpu_sized, none, reference, scaled_reference"),
         (["--eval-episodes", "0"], "--eval-episodes must be >= 1"),
         (["--save-freq", "0"], "--save-freq must be a positive"),
+        (["--keep-checkpoints", "0"], "--keep-checkpoints must be >= 1, got 0"),
         (["--seed", "1", "--seeds", "2", "3"], "either --seed or --seeds"),
         (["--seeds", "1", "1"], "duplicates"),
         (["--env-kwargs", "n_test:0"], "Bad env kwargs|n_test|test tasks"),

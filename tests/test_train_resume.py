@@ -22,6 +22,7 @@ from stable_baselines3 import SAC
 from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_melts.common.checkpoint import (
+    CheckpointCallback,
     latest_checkpoint,
     load_checkpoint,
     read_meta,
@@ -29,6 +30,7 @@ from sb3_melts.common.checkpoint import (
     rng_state,
     save_checkpoint,
 )
+from sb3_melts.cli.resume import read_run_config
 from sb3_melts.common.state_files import load_state
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -197,6 +199,16 @@ def test_atomic_pointer_and_pruning(tmp_path, keep):
     assert latest_checkpoint(str(tmp_path)).endswith("ckpt_60")
 
 
+@pytest.mark.parametrize("keep", [0, -1, 1.5, True])
+def test_bad_keep_is_refused_before_anything_is_written(tmp_path, keep):
+    model = SAC("MlpPolicy", gym.make("MeltsPoint-v0"), learning_starts=10, policy_kwargs={"net_arch": [8]}, seed=0)
+    with pytest.raises(ValueError, match=r"keep must be an int >= 1 \(complete checkpoints to keep\), got"):
+        CheckpointCallback(100, str(tmp_path), keep=keep)
+    with pytest.raises(ValueError, match=r"keep must be an int >= 1"):
+        save_checkpoint(model, str(tmp_path), keep=keep)
+    assert not os.path.exists(tmp_path / "checkpoints")
+
+
 def test_resumed_sequential_stream_continues_its_phase():
     """The 4-task stream's phase follows the env's own step counter: a resumed run must not restart at phase 0."""
     from sb3_melts.cli.envs import continued_counters, make_train_env
@@ -216,7 +228,6 @@ def test_resumed_sequential_stream_continues_its_phase():
 def test_checkpoint_includes_the_gradient_steps_of_its_round(tmp_path):
     """A checkpoint is taken after its round's gradient steps (at the next round's start, and when training ends):
     the resumed run does the same gradient work as an uninterrupted one."""
-    from sb3_melts.common.checkpoint import CheckpointCallback
 
     model = SAC(
         "MlpPolicy",
@@ -419,6 +430,22 @@ def test_cli_resume_falls_back_and_names_missing_checkpoints(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main(["--resume", run])
     assert "has no checkpoint (checkpoints/ckpt_*); was it run with --save-freq?" in capsys.readouterr().err
+
+
+def test_keep_checkpoints_sets_how_many_a_run_keeps_and_may_change_on_resume(tmp_path):
+    from sb3_melts.cli.main import main
+
+    args = [
+        *("--algo", "sac", "--env", "MeltsPoint-v0", "-n", "300", "-f", str(tmp_path), "--save-freq", "100"),
+        *("--keep-checkpoints", "3", "--eval-freq", "-1", "--verbose", "0", "--env-kwargs", "n_train:2", "n_test:1"),
+        *("-params", "learning_starts:50", "policy_kwargs:dict(net_arch=[8])"),
+    ]
+    (summary,) = main(args)
+    run = summary["run_dir"]
+    assert sorted(os.listdir(os.path.join(run, "checkpoints"))) == ["ckpt_100", "ckpt_200", "ckpt_300", "latest"]
+    assert read_run_config(run).keep_checkpoints == 3  # config.yml records it, so a plain --resume keeps 3 too
+    main(["--resume", run, "-n", "400", "--keep-checkpoints", "1"])
+    assert sorted(os.listdir(os.path.join(run, "checkpoints"))) == ["ckpt_400", "latest"]
 
 
 def test_readme_names_the_files_that_unpickle():

@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from sb3_melts.cli.config import ConfigError
+from sb3_melts.common.checkpoint import KEEP_CHECKPOINTS
 
 
 @dataclass(frozen=True)
@@ -69,6 +70,7 @@ CONFIG_KEYS = {
     "eval_episodes": int,
     "few_shot": int,
     "save_freq": int,
+    "keep_checkpoints": int,
     "n_envs": int,
     "vec_env": str,
     "device": str,
@@ -122,6 +124,7 @@ class Experiment:
     eval_episodes: int = 1
     few_shot: int = 0
     save_freq: int = -1
+    keep_checkpoints: int = KEEP_CHECKPOINTS
     n_envs: int = 1
     vec_env: str = "dummy"
     device: str = "auto"

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 from sb3_melts.cli.experiment import ALGOS, PRESETS, VEC_ENVS
+from sb3_melts.common.checkpoint import KEEP_CHECKPOINTS
 
 
 def make_parser() -> argparse.ArgumentParser:
@@ -25,6 +26,9 @@ def make_parser() -> argparse.ArgumentParser:
     parser.add_argument("--eval-episodes", type=int, default=None, help="zero-shot episodes per test task [1]")
     parser.add_argument("--few-shot", type=int, default=None, help="exploration episodes of the few-shot evaluation [0: off]")
     parser.add_argument("--save-freq", type=int, default=None, help="checkpoint every n env steps (-1: never)")
+    parser.add_argument(
+        "--keep-checkpoints", type=int, default=None, help=f"complete checkpoints kept, the newest [{KEEP_CHECKPOINTS}]"
+    )
     parser.add_argument("--n-envs", type=int, default=None, help="number of training envs [1]")
     parser.add_argument("--vec-env", type=str, default=None, help=f"VecEnv type, one of {', '.join(VEC_ENVS)} [dummy]")
     parser.add_argument("--device", type=str, default=None, help="torch device: auto, cpu, cuda, cuda:N [auto]")

@@ -218,7 +218,15 @@ def read_config(path: str | None) -> dict[str, Any]:
 
 
 #: integer settings with a lower bound, and --save-freq (which may not be 0)
-INT_CHECKS = {"eval_episodes": 1, "few_shot": 0, "n_envs": 1, "video": 0, "latent_points": 0, "save_freq": None}
+INT_CHECKS = {
+    "eval_episodes": 1,
+    "few_shot": 0,
+    "n_envs": 1,
+    "video": 0,
+    "latent_points": 0,
+    "keep_checkpoints": 1,
+    "save_freq": None,
+}
 
 
 def check_ints(ints: dict[str, int]) -> None:

@@ -17,7 +17,17 @@ from sb3_melts.common import safe_yaml
 from sb3_melts.cli.config import ConfigError, suggest
 
 #: what may change between the legs of a run; everything else comes from its config.yml
-RESUMABLE = ("n_timesteps", "eval_freq", "save_freq", "device", "num_threads", "verbose", "video", "log_interval")
+RESUMABLE = (
+    "n_timesteps",
+    "eval_freq",
+    "save_freq",
+    "keep_checkpoints",
+    "device",
+    "num_threads",
+    "verbose",
+    "video",
+    "log_interval",
+)
 
 
 def read_run_config(run_dir: str) -> Experiment:

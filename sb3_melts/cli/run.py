@@ -224,6 +224,7 @@ def run_experiment(
                 run_dir,
                 meta={"algo": exp.algo, "env": exp.env, "seed": exp.seed},
                 extra_state=lambda: {"meta_eval": meta_eval.state_dict(), "monitor_rows": monitor_rows(run_dir)},
+                keep=exp.keep_checkpoints,
                 verbose=exp.verbose,
             )
         )

@@ -50,6 +50,8 @@ from sb3_melts.common.state_files import load_state, save_state
 FORMAT = "sb3-melts-checkpoint/2"
 CHECKPOINT_DIR = "checkpoints"
 LATEST = "latest"
+#: complete checkpoints a run keeps by default (``train.py --keep-checkpoints``): the newest and one to fall back on
+KEEP_CHECKPOINTS = 2
 
 
 def get_prior(model: Any) -> Any:
@@ -137,12 +139,18 @@ def _truncate_last_transitions(model: BaseAlgorithm) -> None:
     buffer.timeouts[last] = 1.0
 
 
+def check_keep(keep: int) -> None:
+    """:raises ValueError: unless ``keep`` (complete checkpoints to keep) is an int >= 1"""
+    if isinstance(keep, bool) or not isinstance(keep, int) or keep < 1:
+        raise ValueError(f"keep must be an int >= 1 (complete checkpoints to keep), got {keep!r}")
+
+
 def save_checkpoint(
     model: BaseAlgorithm,
     run_dir: str,
     meta: dict[str, Any] | None = None,
     extra: dict[str, Any] | None = None,
-    keep: int = 2,
+    keep: int = KEEP_CHECKPOINTS,
 ) -> str:
     """
     Write a checkpoint of ``model`` into ``<run_dir>/checkpoints/`` atomically.
@@ -155,8 +163,7 @@ def save_checkpoint(
     :param keep: number of complete checkpoints to keep (>= 1)
     :return: the checkpoint's folder
     """
-    if keep < 1:
-        raise ValueError(f"keep must be >= 1, got {keep}")
+    check_keep(keep)
     root = os.path.join(run_dir, CHECKPOINT_DIR)
     os.makedirs(root, exist_ok=True)
     name = f"ckpt_{model.num_timesteps}"
@@ -411,12 +418,13 @@ class CheckpointCallback(BaseCallback):
         run_dir: str,
         meta: dict[str, Any] | None = None,
         extra_state: Any = None,
-        keep: int = 2,
+        keep: int = KEEP_CHECKPOINTS,
         verbose: int = 0,
     ) -> None:
         super().__init__(verbose=verbose)
         if save_freq < 1:
             raise ValueError(f"save_freq must be >= 1, got {save_freq}")
+        check_keep(keep)
         self.save_freq = save_freq
         self.run_dir = run_dir
         self.meta = meta or {}
