@@ -63,6 +63,16 @@ def load_run(run_dir: str, model_path: str | None = None) -> object:
     return cls.load(model_path or os.path.join(run_dir, f"{env_id}.zip"), device="cpu")
 
 
+def run_parser(doc: str) -> argparse.ArgumentParser:
+    """:return: the argument parser of a benchmark that reads one run: ``RUN_DIR`` and ``--model`` (a checkpoint)"""
+    parser = argparse.ArgumentParser(
+        description=doc.split("::")[0].strip(), formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("run_dir", help="a train.py run folder of a MELTS algorithm")
+    parser.add_argument("--model", default=None, help="a checkpoint zip of that run (default: the final model)")
+    return parser
+
+
 def make_run_env(run_dir: str, split: str, context_size: int, probe_steps: int = 0) -> gym.Env:
     """
     The suite as the run trained (``split="train"``) or evaluated (``"test"``) on, with the ``env_kwargs`` (and

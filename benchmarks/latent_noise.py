@@ -22,13 +22,12 @@ Usage::
 
 from __future__ import annotations
 
-import argparse
 import datetime
 
 import numpy as np
 import torch as th
 
-from discovery import load_run, make_run_env, probe_accuracy
+from discovery import load_run, make_run_env, run_parser, probe_accuracy
 from sb3_melts.common.evaluation import evaluate_tasks
 
 
@@ -53,11 +52,7 @@ def latent_noise(model, env, n_points: int, seed: int = 0) -> dict[str, float]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(
-        description=__doc__.split("::")[0].strip(), formatter_class=argparse.RawDescriptionHelpFormatter
-    )
-    parser.add_argument("run_dir", help="a train.py run folder of a MELTS algorithm")
-    parser.add_argument("--model", default=None, help="a checkpoint zip of that run (default: the final model)")
+    parser = run_parser(__doc__)
     parser.add_argument("--points", type=int, default=800, help="windows scored")
     args = parser.parse_args()
     th.set_num_threads(1)
