@@ -69,7 +69,11 @@ def run_parser(doc: str) -> argparse.ArgumentParser:
         description=doc.split("::")[0].strip(), formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("run_dir", help="a train.py run folder of a MELTS algorithm")
-    parser.add_argument("--model", default=None, help="a checkpoint zip of that run (default: the final model)")
+    parser.add_argument(
+        "--model",
+        default=None,
+        help="a checkpoint zip of that run (default: the final model); a run keeps its newest --keep-checkpoints",
+    )
     return parser
 
 
