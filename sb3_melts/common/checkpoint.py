@@ -28,6 +28,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
+import numbers
 import os
 import pickle
 import random
@@ -141,7 +142,7 @@ def _truncate_last_transitions(model: BaseAlgorithm) -> None:
 
 def check_keep(keep: int) -> None:
     """:raises ValueError: unless ``keep`` (complete checkpoints to keep) is an int >= 1"""
-    if isinstance(keep, bool) or not isinstance(keep, int) or keep < 1:
+    if isinstance(keep, bool) or not isinstance(keep, numbers.Integral) or keep < 1:
         raise ValueError(f"keep must be an int >= 1 (complete checkpoints to keep), got {keep!r}")
 
 
