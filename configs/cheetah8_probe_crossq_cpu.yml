@@ -13,7 +13,8 @@
 # Measured (docs/learning.md, "Cheetah-8") at 120k: 3, 1 and 1 of 8 base tasks above -150 on seeds 0, 1, 2 (mean
 # -190.4; without standardize_targets 1 of 8, without the prefix 0 of 8, seed 0); at 200k (-n 200000) seeds 1 / 2:
 # 2 / 1 of 8, DPMM K 9 / 9, ARI 0.48 / 0.63, base-task probe 0.59 / 0.77 on test windows; the CrossQ oracle with the
-# same probe 3 and 6 of 8 (seeds 1, 2). Baselines on the same settings and budget:
+# same probe 3 and 6 of 8 (seeds 1, 2). Measured without gain at 200k on seeds 1 and 2: the posterior's mean in the
+# updates (sac_context: mean) and twice the task-inference steps (ratio: 0.25). Baselines on the same settings and budget:
 # --algo melts_crossq_gauss | crossq | crossq_oracle (the baselines run the same probe inside reset()).
 description: "MELTS (CrossQ backbone) with a 24-step random-action probe and standardised targets on MeltsCheetah8-v0, CPU setting"
 algo: melts_crossq_dpmm
