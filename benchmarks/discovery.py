@@ -77,6 +77,13 @@ def run_parser(doc: str) -> argparse.ArgumentParser:
     return parser
 
 
+def parse_run(parser: argparse.ArgumentParser) -> tuple[argparse.Namespace, object]:
+    """:return: the arguments of a :func:`run_parser` and the model they name, loaded on one torch thread"""
+    args = parser.parse_args()
+    th.set_num_threads(1)
+    return args, load_run(args.run_dir, args.model)
+
+
 def make_run_env(run_dir: str, split: str, context_size: int, probe_steps: int = 0) -> gym.Env:
     """
     The suite as the run trained (``split="train"``) or evaluated (``"test"``) on, with the ``env_kwargs`` (and

@@ -25,9 +25,8 @@ from __future__ import annotations
 import datetime
 
 import numpy as np
-import torch as th
 
-from discovery import load_run, make_run_env, run_parser, probe_accuracy
+from discovery import make_run_env, parse_run, run_parser, probe_accuracy
 from sb3_melts.common.evaluation import evaluate_tasks
 
 
@@ -54,9 +53,7 @@ def latent_noise(model, env, n_points: int, seed: int = 0) -> dict[str, float]:
 def main() -> None:
     parser = run_parser(__doc__)
     parser.add_argument("--points", type=int, default=800, help="windows scored")
-    args = parser.parse_args()
-    th.set_num_threads(1)
-    model = load_run(args.run_dir, args.model)
+    args, model = parse_run(parser)
     env = make_run_env(args.run_dir, "test", model.context_size, getattr(model, "probe_steps", 0))
     m = latent_noise(model, env, args.points)
     print(f"- {args.model or args.run_dir}, {datetime.datetime.now().strftime('%Y-%m-%d %H:%M')}, CPU")

@@ -21,11 +21,10 @@ from __future__ import annotations
 import datetime
 
 import numpy as np
-import torch as th
 from sklearn.linear_model import Ridge
 from sklearn.model_selection import GridSearchCV, GroupKFold
 
-from discovery import load_run, make_run_env, run_parser
+from discovery import make_run_env, parse_run, run_parser
 from sb3_melts.common.evaluation import evaluate_tasks
 
 SPLITS = ("train", "test")
@@ -69,9 +68,7 @@ def target_r2(latents: np.ndarray, task_index: np.ndarray, target: np.ndarray, f
 def main() -> None:
     parser = run_parser(__doc__)
     parser.add_argument("--windows", type=int, default=40, help="windows scored per task")
-    args = parser.parse_args()
-    th.set_num_threads(1)
-    model = load_run(args.run_dir, args.model)
+    args, model = parse_run(parser)
     latents, task_index, base, target, returns = task_latents(model, args.run_dir, args.windows)
     names = make_run_env(args.run_dir, "test", model.context_size, 0).unwrapped.base_tasks
     print(f"- {args.model or args.run_dir}, {datetime.datetime.now().strftime('%Y-%m-%d %H:%M')}, CPU")
